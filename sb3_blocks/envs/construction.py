@@ -1,0 +1,294 @@
+"""The FetchBlockConstruction task: place N blocks into towers, pyramids or several towers."""
+
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import mujoco
+import numpy as np
+from gymnasium.utils import EzPickle
+
+from sb3_blocks.envs import goals as goal_lib
+from sb3_blocks.envs import rewards
+from sb3_blocks.envs.ids import CASES, OBS_TYPES, REWARD_TYPES, STEPS_PER_BLOCK, check_n_blocks
+from sb3_blocks.envs.robot import FetchBlocksBaseEnv
+
+
+def _probability(name: str, value: float) -> float:
+    value = float(value)
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be a probability in [0, 1], got {value}")
+    return value
+
+
+def _block_range(n_blocks: Union[int, Sequence[int]]) -> Tuple[int, int]:
+    if isinstance(n_blocks, (int, np.integer)) and not isinstance(n_blocks, bool):
+        check_n_blocks(int(n_blocks))
+        return int(n_blocks), int(n_blocks)
+    try:
+        low, high = (int(v) for v in n_blocks)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"n_blocks must be an integer in 1..17 or a (min, max) pair, got {n_blocks!r}") from error
+    check_n_blocks(low, "the smallest number of blocks")
+    check_n_blocks(high, "the largest number of blocks")
+    if low > high:
+        raise ValueError(f"n_blocks range ({low}, {high}) must have min <= max")
+    return low, high
+
+
+class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
+    """Stack, arrange or build with N blocks using a Fetch arm.
+
+    A re-implementation of Li et al.'s ``FetchBlockConstruction`` on Gymnasium, the
+    ``mujoco`` bindings and gymnasium-robotics' Fetch assets, with seed 000's additions.
+
+    **Action Space**
+
+    ``Box(-1, 1, (4,), float32)``.  ``a[:3] * 0.05`` m is added to the gripper position
+    (through a mocap weld, orientation fixed, pointing down); ``a[3]`` is added to the
+    position target of both fingers (position actuators, targets clipped to ``[0, 0.2]``).
+    Actions outside the box are clipped; a NaN/inf or wrong-shape action raises ``ValueError``.
+
+    **Observation Space**
+
+    ``Dict`` of float64 boxes, with ``M`` block slots (``M = N``, or ``max_blocks``):
+
+    * ``observation`` ``(10 + 15 M,)``: gripper position (3), finger positions (2), gripper
+      velocity * dt (3), finger velocities * dt (2); then for each block: position (3),
+      position relative to the gripper (3), Euler angles (3), velocity relative to the
+      gripper * dt (3), angular velocity * dt (3).  ``dt = 0.04``.
+    * ``achieved_goal`` ``(3 M + 3,)``: block positions, then the gripper position.
+    * ``desired_goal`` ``(3 M + 3,)``: block goals, then ``(0, 0, 0)``.  The last three
+      entries (the gripper slot) never enter the reward; networks should drop them, since
+      HER relabels them with gripper positions.
+    * ``block_mask`` ``(M,)`` (padded form only): 1 for a real block, 0 for a padded slot.
+      Padded slots of the other entries are exactly zero.
+
+    **Rewards**
+
+    With ``d_i`` the distance of block ``i`` to its goal and ``eps = 0.05`` m
+    (see :mod:`sb3_blocks.envs.rewards`): ``Sparse``: -1 while any block is misplaced;
+    ``Incremental``: minus the number of misplaced blocks; with every block placed both give
+    +1 when the gripper is more than ``2 eps`` from every goal ("gripper away", seed 000
+    section 6.3) and 0 otherwise.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
+    ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
+
+    **Starting State**
+
+    The arm starts above the table centre.  Blocks lie on the table at uniformly drawn
+    positions in a 30 cm square around the gripper, at least 6 cm apart and 10 cm from the
+    gripper.  Goals per case: ``Singletower`` (with ``stack_only`` a full tower, else block
+    0's goal on the table or, with probability 0.5, in the air and the others on the table,
+    stacking when they land close), ``Pyramid`` (rows 6 cm apart, 3-2-1 for N = 6),
+    ``Multitower`` (1, 2 or 3 towers for N < 3, <= 5, >= 6) or ``All`` (one of the three,
+    drawn per episode).  Options: ``simple_case`` (one block starts at its goal);
+    ``p_start_at_goal`` (with this probability 1..N-1 blocks start at their goals, towers
+    built bottom-up: a partial stack); ``p_start_in_gripper`` (with this probability one
+    block starts between the fingers).
+
+    **Episode End**
+
+    Never terminates.  Truncated after ``50 * N`` steps: by the ``TimeLimit`` of the
+    registered ids; with a drawn number of blocks, by the env itself at ``50 * N`` for the
+    drawn ``N`` (``info["n_blocks"]``).  ``info["is_success"]`` is 1.0 when every block is
+    within ``eps`` of its goal.
+
+    **Arguments**
+
+    :param n_blocks: number of blocks (1..17), or a ``(min, max)`` pair to draw the number
+        uniformly at every reset (diversified batching, seed 000 section 5.4; padded to ``max``)
+    :param reward_type: ``"Sparse"``, ``"Incremental"``, ``"Block1Only"`` or ``"Dense"``
+    :param case: ``"Singletower"``, ``"Pyramid"``, ``"Multitower"`` or ``"All"``
+    :param stack_only: single-tower goals are a full tower (True) or mostly on the table
+    :param obs_type: ``"Dictstate"`` (the only observation type)
+    :param render_size: default width and height of rendered frames
+    :param render_mode: ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"``
+    :param max_blocks: pad observations and goals to this many slots (``>= n_blocks``) and
+        add ``block_mask``; ``None`` (default) keeps the original layout
+    :param simple_case: one block starts at its goal (needs ``n_blocks >= 2``)
+    :param p_start_at_goal: probability that some blocks start at their goals
+    :param p_start_in_gripper: probability that a block starts in the gripper
+    :param distance_threshold: ``eps``, metres
+    :param width: frame width (default ``render_size``)
+    :param height: frame height (default ``render_size``)
+    :param camera_config: free-camera settings for rendering
+
+    **Version History**
+
+    * v1: this implementation; same ids, layout and rewards as the original v1, with its
+      bugs fixed (pickling keeps every argument, seeded RNG only, tower heights counted
+      once, time limit as truncation, block velocities zeroed at reset).
+    """
+
+    def __init__(
+        self,
+        n_blocks: Union[int, Sequence[int]] = 1,
+        reward_type: str = "Sparse",
+        case: str = "Singletower",
+        stack_only: bool = False,
+        obs_type: str = "Dictstate",
+        render_size: int = 42,
+        render_mode: Optional[str] = None,
+        max_blocks: Optional[int] = None,
+        simple_case: bool = False,
+        p_start_at_goal: float = 0.0,
+        p_start_in_gripper: float = 0.0,
+        distance_threshold: float = rewards.DISTANCE_THRESHOLD,
+        width: Optional[int] = None,
+        height: Optional[int] = None,
+        camera_config: Optional[Dict[str, Any]] = None,
+    ) -> None:
+        EzPickle.__init__(
+            self,
+            n_blocks,
+            reward_type,
+            case,
+            stack_only,
+            obs_type,
+            render_size,
+            render_mode,
+            max_blocks,
+            simple_case,
+            p_start_at_goal,
+            p_start_in_gripper,
+            distance_threshold,
+            width,
+            height,
+            camera_config,
+        )
+        low, high = _block_range(n_blocks)
+        for name, value, valid in (
+            ("reward_type", reward_type, REWARD_TYPES),
+            ("case", case, CASES),
+            ("obs_type", obs_type, OBS_TYPES),
+        ):
+            if value not in valid:
+                raise ValueError(f"unknown {name} {value!r}; valid values: {', '.join(valid)}")
+        if not isinstance(stack_only, (bool, np.bool_)):
+            raise ValueError(f"stack_only must be True or False, got {stack_only!r}")
+        if max_blocks is not None:
+            check_n_blocks(max_blocks, "max_blocks")
+            if max_blocks < high:
+                raise ValueError(f"max_blocks ({max_blocks}) must be >= the number of blocks ({high})")
+        elif low != high:
+            max_blocks = high  # a drawn number of blocks always needs padding
+        if simple_case and low < 2:
+            raise ValueError("simple_case needs n_blocks >= 2 (one block starts at its goal)")
+        if not distance_threshold > 0:
+            raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
+        self.n_blocks_range = (low, high)
+        self.reward_type = reward_type
+        self.case = case
+        self.stack_only = bool(stack_only)
+        self.obs_type = obs_type
+        self.render_size = int(render_size)
+        self.max_blocks = max_blocks
+        self.simple_case = bool(simple_case)
+        self.p_start_at_goal = _probability("p_start_at_goal", p_start_at_goal)
+        self.p_start_in_gripper = _probability("p_start_in_gripper", p_start_in_gripper)
+        self.distance_threshold = float(distance_threshold)
+        size = self.render_size
+        super().__init__(
+            n_scene_blocks=high,
+            max_blocks=max_blocks,
+            render_mode=render_mode,
+            width=size if width is None else width,
+            height=size if height is None else height,
+            camera_config=camera_config,
+        )
+        self.geometry = goal_lib.Geometry(
+            gripper_xy=(float(self.initial_gripper_xpos[0]), float(self.initial_gripper_xpos[1])),
+            height_offset=self.height_offset,
+        )
+        self.goal_case = case
+        self.blocks_at_goal: List[int] = []
+        self._elapsed_steps = 0
+
+    # ------------------------------------------------------------------ hooks
+    @property
+    def n_blocks(self) -> int:
+        """Blocks in the current episode."""
+        return self.n_active
+
+    def _draw_n_blocks(self) -> int:
+        low, high = self.n_blocks_range
+        return low if low == high else int(self.np_random.integers(low, high + 1))
+
+    def _sample_goal(self, n_blocks: int) -> np.ndarray:
+        """Goals ``(n_blocks, 3)`` of the episode (sets :attr:`goal_case`)."""
+        goal, self.goal_case = goal_lib.sample_goals(
+            self.np_random, self.geometry, n_blocks, self.case, self.stack_only
+        )
+        return goal
+
+    def _place_blocks(self) -> None:
+        """Initial block poses: some at their goals (Simple case, smart initialisation), maybe
+        one in the gripper, the rest scattered on the table."""
+        n, rng = self.n_active, self.np_random
+        count = 1 if self.simple_case else goal_lib.draw_count(rng, 1, max(1, n - 1), self.p_start_at_goal)
+        self.blocks_at_goal = (
+            goal_lib.choose_blocks_at_goal(rng, self.goal[:n], self.height_offset, count) if count else []
+        )
+        self.set_block_poses(self.goal[self.blocks_at_goal], self.blocks_at_goal)
+        free = [i for i in range(n) if i not in self.blocks_at_goal]
+        in_gripper = None
+        if free and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
+            in_gripper = free.pop(int(rng.integers(len(free))))
+        xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=self.goal[self.blocks_at_goal])
+        positions = np.array([[x, y, self.height_offset] for x, y in xy]).reshape(-1, 3)
+        self.set_block_poses(positions, free)
+        if in_gripper is not None:
+            self.grasp_block(in_gripper)
+        self.block_in_gripper = in_gripper
+
+    def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+        return rewards.is_success(achieved_goal, desired_goal, self.distance_threshold)
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """Rewards for goals of shape ``(3M + 3,)`` or batches ``(B, 3M + 3)`` (``info`` is unused)."""
+        return rewards.compute_reward(achieved_goal, desired_goal, self.reward_type, self.distance_threshold)
+
+    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
+        return False
+
+    def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
+        """Episodes with a drawn number of blocks end at ``50 * N`` for the drawn ``N``."""
+        low, high = self.n_blocks_range
+        return low != high and self._elapsed_steps >= STEPS_PER_BLOCK * self.n_active
+
+    # ------------------------------------------------------------- Env API
+    def reset(
+        self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None
+    ) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
+        super().reset(seed=seed)
+        self._restore_initial_state()
+        self._activate_blocks(self._draw_n_blocks())
+        self.goal = np.zeros((self.n_scene_blocks, 3))
+        self.goal[: self.n_active] = self._sample_goal(self.n_active)
+        self._place_blocks()
+        mujoco.mj_forward(self.model, self.data)
+        self._elapsed_steps = 0
+        obs = self._get_obs()
+        if self.render_mode == "human":
+            self.render()
+        return obs, self._info(obs)
+
+    def step(self, action: Any) -> Tuple[Dict[str, np.ndarray], float, bool, bool, Dict[str, Any]]:
+        action = self._validate_action(action)
+        self._set_action(action)
+        self._simulate()
+        self._elapsed_steps += 1
+        obs = self._get_obs()
+        info = self._info(obs)
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
+        truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, info
+
+    def _info(self, obs: Dict[str, np.ndarray]) -> Dict[str, Any]:
+        return {
+            "is_success": float(self._is_success(obs["achieved_goal"], obs["desired_goal"])),
+            "n_blocks": self.n_active,
+        }

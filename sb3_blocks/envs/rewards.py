@@ -1,0 +1,85 @@
+"""Rewards and success: the only place where they are computed.
+
+Pure numpy, vectorised over any leading batch axes.  The env's ``step`` and the batched
+``compute_reward`` that HerReplayBuffer calls both go through :func:`compute_reward`, so
+the two can never disagree.
+
+Goal layout (``3M + 3`` entries for ``M`` block slots): the ``M`` block positions, then the
+gripper slot.  In ``achieved_goal`` the gripper slot holds the gripper position; in
+``desired_goal`` it holds zeros and is never compared.  A block slot whose achieved AND
+desired entries are exactly zero is padding (no real block rests at the world origin) and
+counts neither as placed nor as misplaced, so rewards stay right when HER relabels padded
+goals: the relabelled goal comes from the same episode and has the same padding.
+
+With ``d_i = ||achieved_i - desired_i||``, ``eps = distance_threshold`` and ``far`` = the
+gripper is more than ``2 eps`` from every real block goal:
+
+* ``Sparse``: ``-1`` if any ``d_i > eps``, else ``+1`` if ``far`` else ``0``.
+* ``Incremental``: ``-(number of blocks with d_i > eps)``; when that is 0, ``+1`` if ``far``
+  else ``0``.  Values in ``{-N, ..., 0, +1}``.
+* ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
+* ``Dense``: ``-sum_i d_i`` over real blocks (batch-safe, unlike the original).
+"""
+
+from __future__ import annotations
+
+from typing import Tuple
+
+import numpy as np
+
+#: A block is at its goal when its centre is within this distance (metres).
+DISTANCE_THRESHOLD = 0.05
+
+
+def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``(..., 3M + 3)`` -> block positions ``(..., M, 3)`` and gripper slot ``(..., 3)``."""
+    goal = np.asarray(goal, dtype=np.float64)
+    if goal.shape[-1] < 6 or goal.shape[-1] % 3 != 0:
+        raise ValueError(f"a goal has 3 * n_blocks + 3 entries (n_blocks >= 1); got last dimension {goal.shape[-1]}")
+    blocks = goal[..., :-3].reshape(goal.shape[:-1] + (-1, 3))
+    return blocks, goal[..., -3:]
+
+
+def block_distances(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Per-block distances ``(..., M)`` and the real-block mask ``(..., M)``."""
+    achieved, _ = split_goal(achieved_goal)
+    desired, _ = split_goal(desired_goal)
+    if achieved.shape != desired.shape:
+        raise ValueError(
+            f"achieved_goal and desired_goal shapes differ: {np.shape(achieved_goal)} vs {np.shape(desired_goal)}"
+        )
+    real = np.any(achieved != 0.0, axis=-1) | np.any(desired != 0.0, axis=-1)
+    return np.linalg.norm(achieved - desired, axis=-1), real
+
+
+def is_success(
+    achieved_goal: np.ndarray, desired_goal: np.ndarray, distance_threshold: float = DISTANCE_THRESHOLD
+) -> np.ndarray:
+    """Whether every real block is within ``distance_threshold`` of its goal (gripper ignored)."""
+    distances, real = block_distances(achieved_goal, desired_goal)
+    return np.all((distances <= distance_threshold) | ~real, axis=-1)
+
+
+def compute_reward(
+    achieved_goal: np.ndarray,
+    desired_goal: np.ndarray,
+    reward_type: str,
+    distance_threshold: float = DISTANCE_THRESHOLD,
+) -> np.ndarray:
+    """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal)."""
+    distances, real = block_distances(achieved_goal, desired_goal)
+    misplaced = (distances > distance_threshold) & real
+    if reward_type == "Dense":
+        return -np.sum(np.where(real, distances, 0.0), axis=-1)
+    if reward_type == "Block1Only":
+        return -misplaced[..., 0].astype(np.float64)
+    gripper = split_goal(achieved_goal)[1]
+    goals = split_goal(desired_goal)[0]
+    to_gripper = np.linalg.norm(goals - gripper[..., None, :], axis=-1)
+    far = np.all((to_gripper > 2.0 * distance_threshold) | ~real, axis=-1).astype(np.float64)
+    if reward_type == "Sparse":
+        return np.where(np.any(misplaced, axis=-1), -1.0, far)
+    if reward_type == "Incremental":
+        count = np.sum(misplaced, axis=-1).astype(np.float64)
+        return np.where(count > 0, -count, far)
+    raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")

@@ -1,0 +1,19 @@
+"""Small builders shared by the env tests."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+import sb3_blocks  # noqa: F401  (registers the ids)
+from sb3_blocks.envs import EnvId, format_env_id
+
+
+def env_id(n_blocks: int = 1, **fields: Any) -> str:
+    """The canonical id with the given fields (defaults: Sparse, Singletower, stack False)."""
+    return format_env_id(EnvId(n_blocks=n_blocks, **fields))
+
+
+def make(n_blocks: int = 1, **fields: Any) -> gym.Env:
+    return gym.make(env_id(n_blocks, **fields))

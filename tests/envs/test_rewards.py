@@ -1,0 +1,107 @@
+"""Reward values, success, and the batched compute_reward that HerReplayBuffer calls."""
+
+import numpy as np
+import pytest
+
+from sb3_blocks.envs import FetchBlockConstructionEnv
+from sb3_blocks.envs.ids import REWARD_TYPES
+from sb3_blocks.envs.rewards import compute_reward, is_success
+
+TABLE_Z = 0.425
+
+
+def goals(blocks, gripper=(1.3, 0.75, 0.6)):
+    """(achieved with gripper, desired with zero slot) from block lists."""
+    return np.concatenate([np.ravel(blocks), gripper]), np.concatenate([np.ravel(blocks), np.zeros(3)])
+
+
+def test_exact_values_for_a_constructed_3_block_state():
+    desired = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
+    achieved = desired.copy()
+    achieved[1, 0] += 0.049  # within eps
+    achieved[2, 1] += 0.051  # misplaced
+    far_gripper = (1.3, 0.95, 0.8)
+    near_gripper = desired[2] + (0.0, 0.0, 0.09)  # within 2 eps of block 2's goal
+    a_far = np.concatenate([achieved.ravel(), far_gripper])
+    d = np.concatenate([desired.ravel(), np.zeros(3)])
+    assert compute_reward(a_far, d, "Sparse") == -1.0
+    assert compute_reward(a_far, d, "Incremental") == -1.0
+    assert compute_reward(a_far, d, "Block1Only") == 0.0
+    np.testing.assert_allclose(compute_reward(a_far, d, "Dense"), -(0.049 + 0.051))
+    assert not is_success(a_far, d)
+    achieved[2] = desired[2]
+    a_far = np.concatenate([achieved.ravel(), far_gripper])
+    a_near = np.concatenate([achieved.ravel(), near_gripper])
+    assert is_success(a_far, d) and is_success(a_near, d)  # the gripper does not matter
+    # All placed: +1 with the gripper away (more than 2 eps from every goal), 0 next to the tower.
+    for reward in ("Sparse", "Incremental"):
+        assert compute_reward(a_far, d, reward) == 1.0
+        assert compute_reward(a_near, d, reward) == 0.0
+    assert compute_reward(a_near, d, "Block1Only") == 0.0
+    # Incremental counts misplaced blocks: -N when none is placed.
+    a_none = np.concatenate([(desired + (0.2, 0.0, 0.0)).ravel(), far_gripper])
+    assert compute_reward(a_none, d, "Incremental") == -3.0
+    assert compute_reward(a_none, d, "Sparse") == -1.0
+    assert compute_reward(a_none, d, "Block1Only") == -1.0
+
+
+def test_gripper_away_needs_distance_from_every_goal():
+    desired = np.array([[1.2, 0.7, TABLE_Z], [1.4, 0.8, TABLE_Z]])
+    d = np.concatenate([desired.ravel(), np.zeros(3)])
+    for gripper, expected in [
+        (desired[0] + (0.0, 0.0, 0.099), 0.0),  # near goal 0
+        (desired[1] + (0.0, 0.0, 0.099), 0.0),  # near goal 1 only
+        (desired[1] + (0.0, 0.0, 0.101), 1.0),
+    ]:
+        a = np.concatenate([desired.ravel(), gripper])
+        assert compute_reward(a, d, "Incremental") == expected
+
+
+@pytest.mark.parametrize("reward", REWARD_TYPES)
+def test_batched_equals_per_sample_including_the_plus_one_case(reward):
+    rng = np.random.default_rng(0)
+    n, batch = 3, 512
+    desired = rng.uniform([1.2, 0.6, TABLE_Z], [1.5, 0.9, 0.7], size=(batch, n, 3))
+    noise = rng.normal(scale=0.04, size=(batch, n, 3)) * (rng.uniform(size=(batch, 1, 1)) < 0.7)
+    achieved = desired + noise
+    gripper = desired[:, 0] + rng.uniform(-0.3, 0.3, size=(batch, 3))
+    ach = np.concatenate([achieved.reshape(batch, -1), gripper], axis=1)
+    des = np.concatenate([desired.reshape(batch, -1), np.zeros((batch, 3))], axis=1)
+    env = FetchBlockConstructionEnv(n_blocks=n, reward_type=reward)
+    batched = env.compute_reward(ach, des, [{}] * batch)
+    assert batched.shape == (batch,)
+    single = np.array([env.compute_reward(ach[i], des[i], {}) for i in range(batch)])
+    np.testing.assert_array_equal(batched, single)
+    if reward in ("Sparse", "Incremental"):
+        values = set(batched.tolist())
+        assert 1.0 in values and 0.0 in values and -1.0 in values, values
+
+
+def test_padded_slots_count_as_neither_placed_nor_misplaced():
+    real = np.array([[1.3, 0.7, TABLE_Z], [1.35, 0.8, TABLE_Z]])
+    a, d = goals(real, gripper=(1.3, 0.95, 0.8))
+    pad_a = np.concatenate([real.ravel(), np.zeros(9), (1.3, 0.95, 0.8)])
+    pad_d = np.concatenate([real.ravel(), np.zeros(12)])
+    for reward in REWARD_TYPES:
+        assert compute_reward(pad_a, pad_d, reward) == compute_reward(a, d, reward)
+    assert is_success(pad_a, pad_d)
+
+
+def test_reward_rejects_goals_of_the_wrong_size():
+    with pytest.raises(ValueError, match="3 \\* n_blocks \\+ 3 entries"):
+        compute_reward(np.zeros(7), np.zeros(7), "Sparse")
+    with pytest.raises(ValueError, match="shapes differ"):
+        compute_reward(np.zeros(6), np.zeros(9), "Sparse")
+    with pytest.raises(ValueError, match="unknown reward type"):
+        compute_reward(np.ones(6), np.ones(6), "Shaped")
+
+
+def test_step_reward_equals_compute_reward_on_its_goals():
+    env = FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", p_start_at_goal=1.0)
+    env.reset(seed=0)
+    rewards = set()
+    for t in range(60):
+        obs, reward, _, _, info = env.step(np.array([0.0, 0.0, 1.0 if t < 10 else 0.0, 0.0]))
+        assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        rewards.add(reward)
+    assert rewards <= {-2.0, -1.0, 0.0, 1.0}
