@@ -241,12 +241,17 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.grasp_block(in_gripper)
         self.block_in_gripper = in_gripper
 
-    def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
-        return rewards.is_success(achieved_goal, desired_goal, self.distance_threshold)
+    def _reward_and_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[Any, Any]:
+        """The one reward hook: rewards and successes of goals ``(..., 3M + 3)``.  Step,
+        :meth:`compute_reward` and :meth:`_is_success` all go through it."""
+        return rewards.reward_and_success(achieved_goal, desired_goal, self.reward_type, self.distance_threshold)
 
-    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+    def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:
+        return self._reward_and_success(achieved_goal, desired_goal)[1]
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
         """Rewards for goals of shape ``(3M + 3,)`` or batches ``(B, 3M + 3)`` (``info`` is unused)."""
-        return rewards.compute_reward(achieved_goal, desired_goal, self.reward_type, self.distance_threshold)
+        return self._reward_and_success(achieved_goal, desired_goal)[0]
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
         return False
@@ -279,13 +284,13 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self._simulate()
         self._elapsed_steps += 1
         obs = self._get_obs()
-        info = self._info(obs)
-        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        reward, success = self._reward_and_success(obs["achieved_goal"], obs["desired_goal"])
+        info = {"is_success": float(success), "n_blocks": self.n_active}
         terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
         truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
         if self.render_mode == "human":
             self.render()
-        return obs, reward, terminated, truncated, info
+        return obs, float(reward), terminated, truncated, info
 
     def _info(self, obs: Dict[str, np.ndarray]) -> Dict[str, Any]:
         return {

@@ -34,30 +34,47 @@ DISTANCE_THRESHOLD = 0.05
 def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """``(..., 3M + 3)`` -> block positions ``(..., M, 3)`` and gripper slot ``(..., 3)``."""
     goal = np.asarray(goal, dtype=np.float64)
-    if goal.shape[-1] < 6 or goal.shape[-1] % 3 != 0:
-        raise ValueError(f"a goal has 3 * n_blocks + 3 entries (n_blocks >= 1); got last dimension {goal.shape[-1]}")
+    if goal.ndim == 0 or goal.shape[-1] < 6 or goal.shape[-1] % 3 != 0:
+        raise ValueError(f"a goal has 3 * n_blocks + 3 entries (n_blocks >= 1); got shape {goal.shape}")
     blocks = goal[..., :-3].reshape(goal.shape[:-1] + (-1, 3))
     return blocks, goal[..., -3:]
 
 
-def block_distances(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Per-block distances ``(..., M)`` and the real-block mask ``(..., M)``."""
-    achieved, _ = split_goal(achieved_goal)
+def _evaluate(
+    achieved_goal: np.ndarray, desired_goal: np.ndarray, reward_type: str, distance_threshold: float
+) -> Tuple[np.ndarray, np.ndarray]:
+    """Rewards and successes, computed from one pass over the distances."""
+    achieved, gripper = split_goal(achieved_goal)
     desired, _ = split_goal(desired_goal)
     if achieved.shape != desired.shape:
         raise ValueError(
             f"achieved_goal and desired_goal shapes differ: {np.shape(achieved_goal)} vs {np.shape(desired_goal)}"
         )
+    diff = achieved - desired
+    distances = np.sqrt(np.einsum("...i,...i->...", diff, diff))
     real = np.any(achieved != 0.0, axis=-1) | np.any(desired != 0.0, axis=-1)
-    return np.linalg.norm(achieved - desired, axis=-1), real
+    misplaced = (distances > distance_threshold) & real
+    success = ~np.any(misplaced, axis=-1)
+    if reward_type == "Dense":
+        return -np.sum(np.where(real, distances, 0.0), axis=-1), success
+    if reward_type == "Block1Only":
+        return -misplaced[..., 0].astype(np.float64), success
+    if reward_type not in ("Sparse", "Incremental"):
+        raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
+    to_gripper = desired - gripper[..., None, :]
+    near = np.einsum("...i,...i->...", to_gripper, to_gripper) <= (2.0 * distance_threshold) ** 2
+    far = ~np.any(near & real, axis=-1)
+    if reward_type == "Sparse":
+        return np.where(success, far.astype(np.float64), -1.0), success
+    count = np.sum(misplaced, axis=-1).astype(np.float64)
+    return np.where(success, far.astype(np.float64), -count), success
 
 
 def is_success(
     achieved_goal: np.ndarray, desired_goal: np.ndarray, distance_threshold: float = DISTANCE_THRESHOLD
 ) -> np.ndarray:
     """Whether every real block is within ``distance_threshold`` of its goal (gripper ignored)."""
-    distances, real = block_distances(achieved_goal, desired_goal)
-    return np.all((distances <= distance_threshold) | ~real, axis=-1)
+    return _evaluate(achieved_goal, desired_goal, "Dense", distance_threshold)[1]
 
 
 def compute_reward(
@@ -67,19 +84,14 @@ def compute_reward(
     distance_threshold: float = DISTANCE_THRESHOLD,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal)."""
-    distances, real = block_distances(achieved_goal, desired_goal)
-    misplaced = (distances > distance_threshold) & real
-    if reward_type == "Dense":
-        return -np.sum(np.where(real, distances, 0.0), axis=-1)
-    if reward_type == "Block1Only":
-        return -misplaced[..., 0].astype(np.float64)
-    gripper = split_goal(achieved_goal)[1]
-    goals = split_goal(desired_goal)[0]
-    to_gripper = np.linalg.norm(goals - gripper[..., None, :], axis=-1)
-    far = np.all((to_gripper > 2.0 * distance_threshold) | ~real, axis=-1).astype(np.float64)
-    if reward_type == "Sparse":
-        return np.where(np.any(misplaced, axis=-1), -1.0, far)
-    if reward_type == "Incremental":
-        count = np.sum(misplaced, axis=-1).astype(np.float64)
-        return np.where(count > 0, -count, far)
-    raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold)[0]
+
+
+def reward_and_success(
+    achieved_goal: np.ndarray,
+    desired_goal: np.ndarray,
+    reward_type: str,
+    distance_threshold: float = DISTANCE_THRESHOLD,
+) -> Tuple[np.ndarray, np.ndarray]:
+    """:func:`compute_reward` and :func:`is_success` together, for one step."""
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold)

@@ -6,18 +6,22 @@ handles the padding of observations to ``max_blocks`` and the activation of a su
 the blocks (for a number of blocks drawn per episode).  Tasks subclass it and fill in the
 named hooks ``_sample_goal``, ``_place_blocks``, ``_is_success`` and ``compute_reward``.
 
-It does not use gymnasium-robotics' ``mujoco_utils`` joint helpers, which fail on
-mujoco >= 3.12; all addresses are resolved once, at construction, from the model.
+It follows gymnasium-robotics' goal-env protocol (Dict observation with ``observation``,
+``achieved_goal``, ``desired_goal``; ``compute_reward`` / ``compute_terminated`` /
+``compute_truncated``) without importing gymnasium-robotics, whose import registers about a
+hundred unrelated envs and prints a notice.  Nor does it use its ``mujoco_utils`` joint
+helpers, which fail on mujoco >= 3.12: all addresses are resolved once, at construction,
+from the model.
 """
 
 from __future__ import annotations
 
 from typing import Any, Dict, Optional, Sequence, Tuple
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
 
 from sb3_blocks.envs import scene
 
@@ -63,7 +67,7 @@ def mat2euler(mat: np.ndarray) -> np.ndarray:
     return out
 
 
-class FetchBlocksBaseEnv(GoalEnv):
+class FetchBlocksBaseEnv(gym.Env):
     """A Fetch arm over a table with ``n_scene_blocks`` free blocks.
 
     :param n_scene_blocks: blocks in the MuJoCo scene

@@ -1,0 +1,168 @@
+"""Time per SAC gradient step: graph policy vs SB3's MultiInputPolicy MLP, in one process.
+
+For each number of blocks ``N`` and batch size ``B`` this builds, on the same
+``FetchBlockConstructionEnv(n_blocks=N)``, one SAC model per variant, fills a plain
+``DictReplayBuffer`` with random transitions (standard-normal observations, uniform actions:
+the cost of a step does not depend on the data), and times ``model.train(gradient_steps=K,
+batch_size=B)`` (replay sampling included, for every variant alike).  Variants:
+
+* ``graph``: :class:`~sb3_blocks.models.GraphSACPolicy` with its defaults (dense backend,
+  critics fused);
+* ``mlp``: ``"MultiInputPolicy"`` with ``net_arch=[256, 256, 256]``;
+* optional: ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
+  ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up).
+
+It prints a markdown table (ms per gradient step, and each variant's rate relative to the
+MLP: ``mlp ms / variant ms``, so > 1 means faster than the MLP) and the latency of one
+``policy.predict`` on a single observation (the acting cost).
+
+Example (the full table; a smoke run: ``--n-blocks 2 --batch 32 --steps 3``)::
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_policy.py --n-blocks 1,2,3,4,6 --batch 256,2048
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from typing import Dict, List, Sequence
+
+import numpy as np
+import torch
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
+
+import sb3_blocks  # noqa: F401  (registers the environments)
+from sb3_blocks.envs import FetchBlockConstructionEnv
+from sb3_blocks.models import GraphSACPolicy
+
+VARIANTS = ("graph", "mlp", "graph-unfused", "graph-pyg", "graph-compile")
+
+
+def _ints(text: str) -> List[int]:
+    return [int(v) for v in text.split(",") if v]
+
+
+def _variant_args(name: str) -> Dict:
+    if name == "mlp":
+        return dict(policy="MultiInputPolicy", policy_kwargs=dict(net_arch=[256, 256, 256]))
+    kwargs: Dict = {}
+    if name == "graph-unfused":
+        kwargs = dict(fuse_critics=False)
+    elif name == "graph-pyg":
+        kwargs = dict(features_extractor_kwargs=dict(backend="pyg"))
+    elif name == "graph-compile":
+        kwargs = dict(compile_networks=True)
+    elif name != "graph":
+        raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
+    return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
+
+
+def make_model(name: str, n_blocks: int, buffer_size: int, device: str, seed: int) -> SAC:
+    env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
+    args = _variant_args(name)
+    model = SAC(
+        args["policy"],
+        env,
+        policy_kwargs=args["policy_kwargs"],
+        buffer_size=buffer_size,
+        learning_starts=0,
+        device=device,
+        seed=seed,
+    )
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    rng = np.random.default_rng(seed)
+    spaces = env.observation_space.spaces
+    for _ in range(buffer_size):
+        obs = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
+        nxt = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
+        model.replay_buffer.add(obs, nxt, rng.uniform(-1, 1, (1, 4)), rng.standard_normal(1), np.zeros(1), [{}])
+    return model
+
+
+def time_train(model: SAC, batch: int, steps: int, warmup: int, repeats: int) -> float:
+    """Median milliseconds per gradient step."""
+    model.train(gradient_steps=warmup, batch_size=batch)
+    times = []
+    for _ in range(repeats):
+        if model.device.type == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        model.train(gradient_steps=steps, batch_size=batch)
+        if model.device.type == "cuda":
+            torch.cuda.synchronize()
+        times.append((time.perf_counter() - start) / steps * 1e3)
+    return statistics.median(times)
+
+
+def time_predict(model: SAC, n_blocks: int, calls: int) -> float:
+    """Median milliseconds of one deterministic ``predict`` on a single observation."""
+    env = FetchBlockConstructionEnv(n_blocks=n_blocks)
+    obs, _ = env.reset(seed=0)
+    for _ in range(10):
+        model.predict(obs, deterministic=True)
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        model.predict(obs, deterministic=True)
+        times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n-blocks", type=_ints, default=[1, 2, 3, 4, 6], help="comma-separated N")
+    parser.add_argument("--batch", type=_ints, default=[256, 2048], help="comma-separated batch sizes")
+    parser.add_argument("--steps", type=int, default=20, help="gradient steps per timing")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed gradient steps first")
+    parser.add_argument("--repeats", type=int, default=3, help="timings per cell (median reported)")
+    parser.add_argument("--predict-calls", type=int, default=200, help="single-observation predicts timed")
+    parser.add_argument("--variants", default="graph,mlp", help=f"comma-separated, from {', '.join(VARIANTS)}")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    torch.set_num_threads(args.threads)
+    variants = [v for v in args.variants.split(",") if v]
+    for name in variants:
+        _variant_args(name)  # fail early on a typo
+    buffer_size = max(args.batch)
+    rows, latency = [], []
+    for n_blocks in args.n_blocks:
+        models = {name: make_model(name, n_blocks, buffer_size, args.device, args.seed) for name in variants}
+        for batch in args.batch:
+            ms = {name: time_train(models[name], batch, args.steps, args.warmup, args.repeats) for name in variants}
+            rows.append((n_blocks, batch, ms))
+            print(f"N={n_blocks} B={batch}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items()), flush=True)
+        latency.append(
+            (n_blocks, {name: time_predict(models[name], n_blocks, args.predict_calls) for name in variants})
+        )
+
+    print(
+        f"\ntorch {torch.__version__}, {torch.get_num_threads()} thread(s), device {args.device}; "
+        f"ms per SAC gradient step (median of {args.repeats} x {args.steps} steps, replay sampling "
+        "included, plain replay buffer of random transitions); rate = mlp ms / variant ms\n"
+    )
+    others = [v for v in variants if v != "mlp"]
+    header = ["N", "batch"] + [f"{v} ms/step" for v in variants]
+    if "mlp" in variants:
+        header += [f"{v} rate vs mlp" for v in others]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for n_blocks, batch, ms in rows:
+        cells = [str(n_blocks), str(batch)] + [f"{ms[v]:.2f}" for v in variants]
+        if "mlp" in variants:
+            cells += [f"{ms['mlp'] / ms[v]:.2f}x" for v in others]
+        print("| " + " | ".join(cells) + " |")
+    print("\nForward latency, one observation (`model.predict(obs, deterministic=True)`, median ms)\n")
+    print("| N | " + " | ".join(variants) + " |")
+    print("|" + "---|" * (len(variants) + 1))
+    for n_blocks, ms in latency:
+        print(f"| {n_blocks} | " + " | ".join(f"{ms[v]:.3f}" for v in variants) + " |")
+
+
+if __name__ == "__main__":
+    main()

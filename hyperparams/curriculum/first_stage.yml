@@ -1,0 +1,8 @@
+# The paper curriculum's first stage alone, judged as in the first-stage benchmark:
+# 1 block, stack False, until the deterministic policy succeeds in >= 90% of 100 episodes.
+threshold: 0.9
+eval_episodes: 100
+eval_freq: 10000
+stages:
+  - name: 1 block, stack False
+    env: FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1

@@ -1,0 +1,27 @@
+# Seed 000's working curriculum (section 6.3): incremental reward with the gripper-away
+# term; a stage ends when the deterministic policy succeeds in >= 90% of the evaluation
+# episodes.  Stages are not padded: each N trains at its own cost and the graph policy
+# (N-independent) moves to the next stage with its weights, target critics, optimizers and
+# alpha, on a fresh replay buffer.  To carry the buffer over instead, pad every stage to
+# one observation space with `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
+threshold: 0.9
+eval_episodes: 20
+eval_freq: 10000
+keep_replay_buffer: true
+stages:
+  - name: 1 block, stack False
+    env: FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+  - name: 2 blocks, Simple case
+    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase_Simple-v1
+  - name: 2 blocks, stack False
+    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+  - name: 2 blocks, stack True
+    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+  - name: 3 blocks, stack False
+    env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+  - name: 3 blocks, stack True
+    env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+  - name: 4 blocks, stack False
+    env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+  - name: 4 blocks, stack True
+    env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1

@@ -1,0 +1,38 @@
+# SAC + HER hyperparameters for the FetchBlockConstruction envs, in rl-zoo3's format
+# (keyed by env id; an id without its own entry uses `default`).
+#
+# Derived from seed 000, Table 3, for a 2-core CPU (these defaults are what learns here);
+# the paper's GPU setting is hyperparams/sac_gpu.yml.  Where SB3 differs from the paper:
+# * HER "fraction of relabelled goals 0.8" is SB3's n_sampled_goal=4 with the "future"
+#   strategy (4 relabelled per real goal: 4 / (4 + 1) = 0.8).
+# * "SAC target entropy 4": SB3's target_entropy="auto" is -dim(A) = -4, the usual sign
+#   convention for the same magnitude.
+# * learning rate 1e-3 as in Table 3, for actor, critics and alpha alike (SB3 uses one).
+# * batch 256 instead of 2048 and gamma 0.95 / tau 0.05 (rl-zoo3's Fetch values) instead of
+#   0.99 / SB3's 0.005: on one CPU process a gradient step per env step at batch 2048 is
+#   too slow, and the short first stages (50 steps per episode) learn faster with them.
+# * graph width: 4 heads of 16 (64 per round, concatenated) instead of Table 2's 4 heads of
+#   64 (256 per round): a quarter of the width and ~1/10 of the multiply-adds, the
+#   difference between ~2 h and ~8 h for the first stage on this CPU (BENCHMARKS.md).
+#   sac_gpu.yml keeps Table 2's widths (the GraphSACPolicy defaults).
+# * fused Adam (optimizer_kwargs fused=True): one kernel per step instead of one per tensor.
+# * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
+#   block in the gripper in 30% of the training episodes (evaluation episodes: none).
+default: &default
+  n_timesteps: !!float 3e5
+  policy: GraphPolicy
+  learning_rate: !!float 1e-3
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.95
+  tau: 0.05
+  learning_starts: 1000
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: auto
+  target_entropy: auto
+  replay_buffer_class: HerReplayBuffer
+  replay_buffer_kwargs: "dict(n_sampled_goal=4, goal_selection_strategy='future')"
+  policy_kwargs: "dict(net_arch=[64, 64, 64], features_extractor_kwargs=dict(embed_dim=16, heads=4), optimizer_kwargs=dict(fused=True))"
+  env_kwargs:
+    p_start_in_gripper: 0.3

@@ -1,0 +1,54 @@
+"""Relational networks for FetchBlockConstruction on Stable-Baselines3 (seed 000, section 5.2).
+
+* :class:`GraphFeaturesExtractor`: a ``BaseFeaturesExtractor`` for any SB3 algorithm
+  (``policy_kwargs=dict(features_extractor_class=GraphFeaturesExtractor)``).
+* :class:`GraphSACPolicy`: SAC policy with a graph actor and graph critics (action in every
+  node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)`` for the
+  short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
+"""
+
+from sb3_blocks.models.extractors import (
+    BACKENDS,
+    POOLINGS,
+    DenseGATv2Conv,
+    DenseGraphNetwork,
+    DensePooling,
+    EnsembleLayerNorm,
+    EnsembleLinear,
+    GraphFeaturesExtractor,
+    PyGGraphNetwork,
+    make_graph_network,
+)
+from sb3_blocks.models.graph import NODE_DIM, BlockGraph, batched_edge_index, block_slots, complete_edge_index
+from sb3_blocks.models.policies import (
+    GRAPH_KWARGS,
+    GraphContinuousCritic,
+    GraphPolicy,
+    GraphQNetwork,
+    GraphSAC,
+    GraphSACPolicy,
+)
+
+__all__ = [
+    "BACKENDS",
+    "GRAPH_KWARGS",
+    "NODE_DIM",
+    "POOLINGS",
+    "BlockGraph",
+    "DenseGATv2Conv",
+    "DenseGraphNetwork",
+    "DensePooling",
+    "EnsembleLayerNorm",
+    "EnsembleLinear",
+    "GraphContinuousCritic",
+    "GraphFeaturesExtractor",
+    "GraphPolicy",
+    "GraphQNetwork",
+    "GraphSAC",
+    "GraphSACPolicy",
+    "PyGGraphNetwork",
+    "batched_edge_index",
+    "block_slots",
+    "complete_edge_index",
+    "make_graph_network",
+]

@@ -1,0 +1,703 @@
+r"""Graph networks over the blocks of a FetchBlockConstruction observation.
+
+The network of seed 000 (section 5.2, Table 2).  With nodes :math:`X_i` from
+:class:`~sb3_blocks.models.graph.BlockGraph` and a mask :math:`m_i` of the real nodes:
+
+.. math::
+
+    h_i^{(0)} &= \sigma(W_e X_i + b_e) \\
+    e_{ij}^{(t, k)} &= a^{(t, k)\top} \operatorname{LeakyReLU}_{0.2}
+        \big(W_r^{(t, k)} h_i^{(t)} + W_l^{(t, k)} h_j^{(t)} + b_r + b_l\big) \\
+    \alpha_{ij}^{(t, k)} &= \frac{m_j \exp e_{ij}^{(t, k)}}{\sum_{j'} m_{j'} \exp e_{ij'}^{(t, k)}} \\
+    h_i^{(t+1)} &= \sigma\Big(\operatorname{LN}\big(m_i \big(\big\Vert_{k=1}^{H}
+        \textstyle\sum_j \alpha_{ij}^{(t, k)} (W_l^{(t, k)} h_j^{(t)} + b_l) + b^{(t)}\big)\big)\Big),
+        \qquad t = 0 .. T-1 \\
+    z &= \sum_i \operatorname{softmax}_i\big(m_i,\, w_g^\top h_i^{(T)}\big)\, \big(W_p h_i^{(T)} + b_p\big)
+
+(GATv2 attention, Brody et al. 2022, over the complete graph with self loops of each
+sample: a padded node (:math:`m_j = 0`) sends nothing, receives nothing and is left out
+of the pooling, so its values never reach a real node; ``LN`` is LayerNorm, applied after
+every round; :math:`\sigma` the activation, LeakyReLU by default; ``T = 3`` rounds with
+unshared weights, ``H = 4`` heads of 16 channels, concatenated; all sizes 64).  Pooling may instead be the
+masked mean, max or sum of the :math:`h_i^{(T)}`.
+
+Two backends compute this:
+
+* ``"dense"`` (default): the batch as ``(B, N, F)`` tensors and a ``(B, N)`` mask; no edge
+  index, no scatter, no per-sample Python.  :class:`DenseGATv2Conv` equals PyG's
+  ``GATv2Conv`` on the disjoint union of the samples' graphs (``tests/models/test_graph.py``).
+  Every dense layer also carries an *ensemble* axis ``K`` of independent copies
+  (``n_ensemble``), so that the two critics run as one batched pass with their own weights.
+* ``"pyg"``: torch-geometric's ``GATv2Conv`` and aggregations on
+  :func:`~sb3_blocks.models.graph.batched_edge_index` (the straightforward prototype; slower).
+
+Every weight matrix is Xavier-uniform initialised (section 7.2.1), biases are zero.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Optional, Sequence, Tuple, Type
+
+import torch
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import Tensor, nn
+
+from sb3_blocks.models.graph import NODE_DIM, BlockGraph, batched_edge_index
+
+POOLINGS = ("attention", "mean", "max", "sum")
+BACKENDS = ("dense", "pyg")
+#: Score given to masked (padded) nodes before a softmax: finite, so no NaN anywhere.
+MASK_FILL = -1e9
+
+
+def xavier_uniform_(weight: Tensor, fan_in: int, fan_out: int, gain: float = 1.0) -> Tensor:
+    """Fill ``weight`` (any shape, e.g. a stack ``(K, fan_in, fan_out)``) in place from
+    :math:`U(-a, a)`, :math:`a = \\text{gain} \\sqrt{6 / (\\text{fan\\_in} + \\text{fan\\_out})}`."""
+    bound = gain * math.sqrt(6.0 / (fan_in + fan_out))
+    with torch.no_grad():
+        return weight.uniform_(-bound, bound)
+
+
+def _check_positive(name: str, value: int) -> int:
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _choice(name: str, value: str, valid: Sequence[str]) -> str:
+    if value not in valid:
+        raise ValueError(f"unknown {name} {value!r}; valid values: {', '.join(valid)}")
+    return value
+
+
+def _broadcast_ensemble(x: Tensor, n_ensemble: int) -> Tensor:
+    """``(K | 1, ..., F)`` -> ``(K, R, F)`` (a view when possible)."""
+    if x.shape[0] not in (1, n_ensemble):
+        raise ValueError(
+            f"input has ensemble size {x.shape[0]}, expected 1 or {n_ensemble} (inputs are (K, ..., F) or (1, ..., F))"
+        )
+    flat = x.reshape(x.shape[0], -1, x.shape[-1])
+    return flat.expand(n_ensemble, -1, -1) if flat.shape[0] != n_ensemble else flat
+
+
+class EnsembleLinear(nn.Module):
+    r""":math:`y^{(k)} = x^{(k)} W^{(k)} + b^{(k)}` for ``K`` independent copies.
+
+    :param in_features: input size ``F``
+    :param out_features: output size ``O``
+    :param n_ensemble: number of copies ``K``
+    :param bias: add a learnable bias
+    :param gain: Xavier gain of the initial weights
+
+    Shapes:
+        - **input:** ``(K, *, F)`` or ``(1, *, F)`` (the same input for every copy)
+        - **output:** ``(K, *, O)``
+    """
+
+    def __init__(
+        self, in_features: int, out_features: int, n_ensemble: int = 1, bias: bool = True, gain: float = 1.0
+    ) -> None:
+        super().__init__()
+        self.in_features = _check_positive("in_features", in_features)
+        self.out_features = _check_positive("out_features", out_features)
+        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.gain = float(gain)
+        self.weight = nn.Parameter(torch.empty(n_ensemble, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(n_ensemble, out_features)) if bias else None
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        xavier_uniform_(self.weight, self.in_features, self.out_features, self.gain)
+        if self.bias is not None:
+            nn.init.zeros_(self.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        lead = x.shape[1:-1]
+        k = self.n_ensemble
+        if k == 1 and x.shape[0] == 1:
+            flat = x.reshape(-1, self.in_features)
+            out = flat @ self.weight[0] if self.bias is None else torch.addmm(self.bias[0], flat, self.weight[0])
+        else:
+            flat = _broadcast_ensemble(x, k)
+            if self.bias is None:
+                out = torch.bmm(flat, self.weight)
+            else:
+                out = torch.baddbmm(self.bias[:, None, :], flat, self.weight)
+        return out.reshape(k, *lead, self.out_features)
+
+    def __repr__(self) -> str:
+        return (
+            f"{self.__class__.__name__}({self.in_features}, {self.out_features}, "
+            f"n_ensemble={self.n_ensemble}, bias={self.bias is not None})"
+        )
+
+
+class EnsembleLayerNorm(nn.Module):
+    r"""LayerNorm over the last axis with an affine transform per ensemble member.
+
+    :param channels: normalised size ``F``
+    :param n_ensemble: number of copies ``K``
+    :param eps: added to the variance
+
+    Shapes:
+        - **input / output:** ``(K, *, F)``
+    """
+
+    def __init__(self, channels: int, n_ensemble: int = 1, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.channels = _check_positive("channels", channels)
+        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.eps = float(eps)
+        self.weight = nn.Parameter(torch.empty(n_ensemble, channels))
+        self.bias = nn.Parameter(torch.empty(n_ensemble, channels))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        nn.init.ones_(self.weight)
+        nn.init.zeros_(self.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.n_ensemble == 1:
+            return F.layer_norm(x, (self.channels,), self.weight[0], self.bias[0], self.eps)
+        shape = (self.n_ensemble,) + (1,) * (x.dim() - 2) + (self.channels,)
+        normed = F.layer_norm(x, (self.channels,), None, None, self.eps)
+        return torch.addcmul(self.bias.view(shape), normed, self.weight.view(shape))
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}({self.channels}, n_ensemble={self.n_ensemble})"
+
+
+_EXPAND_CACHE: Dict[Tuple[int, int, torch.dtype, str], Tensor] = {}
+
+
+def _head_expand(heads: int, channels: int, like: Tensor) -> Tensor:
+    """0/1 matrix ``(H, H C)`` that copies a per-head value to the channels of its head
+    (cached per size, dtype and device)."""
+    key = (heads, channels, like.dtype, str(like.device))
+    expand = _EXPAND_CACHE.get(key)
+    if expand is None:
+        expand = torch.eye(heads, dtype=like.dtype, device=like.device).repeat_interleave(channels, dim=1)
+        _EXPAND_CACHE[key] = expand
+    return expand
+
+
+class _GATv2Attention(torch.autograd.Function):
+    r"""The GATv2 attention core with a hand-written backward (fewer passes over the
+    ``(K, B, N, N, H C)`` pair tensor than autograd's, and no broadcast-reduction kernels).
+
+    Forward, per ensemble member, sample and head (``i`` targets, ``j`` sources):
+
+    .. math::
+
+        v_{ij} = \operatorname{LeakyReLU}(x^r_i + x^l_j), \quad
+        s_{ij} = a^\top v_{ij}, \quad
+        \alpha_{ij} = \operatorname{softmax}_j(s_{ij}), \quad
+        o_i = \textstyle\sum_j \alpha_{ij} x^l_j
+
+    Backward, with :math:`g_i = \partial L / \partial o_i`:
+    :math:`\partial x^l_j \mathrel{+}= \sum_i \alpha_{ij} g_i`,
+    :math:`\partial \alpha_{ij} = g_i^\top x^l_j`,
+    :math:`\partial s_{ij} = \alpha_{ij} (\partial \alpha_{ij} - \sum_{j'} \alpha_{ij'} \partial \alpha_{ij'})`,
+    :math:`\partial a = \sum \partial s_{ij} v_{ij}`,
+    :math:`\partial u_{ij} = \partial s_{ij}\, a \odot \operatorname{LeakyReLU}'`,
+    :math:`\partial x^r_i = \sum_j \partial u_{ij}`, :math:`\partial x^l_j \mathrel{+}= \sum_i \partial u_{ij}`.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any, x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor], negative_slope: float
+    ) -> Tensor:
+        k, batch, n, hc = x_l.shape
+        heads, channels = att.shape[1], att.shape[2]
+        expand = _head_expand(heads, channels, x_l)  # (H, HC)
+        att_block = att.reshape(k, hc, 1) * expand.t()  # (K, HC, H) block diagonal
+        pair = x_r.unsqueeze(3) + x_l.unsqueeze(2)  # (K, B, N_i, N_j, HC)
+        F.leaky_relu_(pair, negative_slope)
+        score = torch.bmm(pair.view(k, -1, hc), att_block).view(k, batch, n, n, heads)
+        if mask is not None:
+            score.masked_fill_(~mask[None, :, None, :, None], MASK_FILL)
+        alpha = torch.softmax(score, dim=3)
+        weights = (alpha.view(-1, heads) @ expand).view(k, batch, n, n, hc)
+        out = weights.mul_(x_l.unsqueeze(2)).sum(dim=3)
+        ctx.save_for_backward(x_l, pair, alpha, att_block, expand)
+        ctx.negative_slope = negative_slope
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: Tensor) -> Tuple[Optional[Tensor], ...]:  # type: ignore[override]
+        x_l, pair, alpha, att_block, expand = ctx.saved_tensors
+        k, batch, n, _, hc = pair.shape
+        heads = alpha.shape[-1]
+        grad_out = grad_out.contiguous()
+        g_i = grad_out.unsqueeze(3)  # (K, B, N_i, 1, HC)
+        weights = (alpha.view(-1, heads) @ expand).view(k, batch, n, n, hc)
+        grad_xl = weights.mul_(g_i).sum(dim=2)  # messages: sum_i alpha_ij g_i
+        grad_alpha = ((g_i * x_l.unsqueeze(2)).view(-1, hc) @ expand.t()).view(k, batch, n, n, heads)
+        grad_score = alpha * (grad_alpha - (alpha * grad_alpha).sum(dim=3, keepdim=True))
+        grad_score_flat = grad_score.view(k, -1, heads)
+        grad_att = None
+        if ctx.needs_input_grad[2]:
+            grad_block = torch.bmm(pair.view(k, -1, hc).transpose(1, 2), grad_score_flat)  # (K, HC, H)
+            grad_att = (grad_block * expand.t()).sum(dim=-1).view(k, heads, hc // heads)
+        grad_pair = torch.bmm(grad_score_flat, att_block.transpose(1, 2)).view(k, batch, n, n, hc)
+        grad_pair = torch.ops.aten.leaky_relu_backward(grad_pair, pair, ctx.negative_slope, True)
+        grad_xr = grad_pair.sum(dim=3)
+        grad_xl = grad_xl + grad_pair.sum(dim=2)
+        return grad_xl, grad_xr, grad_att, None, None
+
+
+def gatv2_attention(
+    x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor] = None, negative_slope: float = 0.2
+) -> Tensor:
+    r"""Masked dense GATv2 attention: :math:`o_i = \sum_j \alpha_{ij} x^l_j` per head.
+
+    :param x_l: source projections :math:`W_l x + b_l`, ``(K, B, N, H C)``
+    :param x_r: target projections :math:`W_r x + b_r`, ``(K, B, N, H C)``
+    :param att: attention vectors ``(K, H, C)``
+    :param mask: ``(B, N)`` bool of the real nodes (others send nothing), or ``None``
+    :param negative_slope: LeakyReLU slope (>= 0)
+    :return: ``(K, B, N, H C)``, heads concatenated, without output bias
+    """
+    if negative_slope < 0:
+        raise ValueError(f"negative_slope must be >= 0, got {negative_slope}")
+    if torch.compiler.is_compiling():
+        return _gatv2_attention_autograd(x_l, x_r, att, mask, float(negative_slope))
+    return _GATv2Attention.apply(x_l, x_r, att, mask, float(negative_slope))
+
+
+def _gatv2_attention_autograd(
+    x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor], negative_slope: float
+) -> Tensor:
+    """:func:`gatv2_attention` in plain differentiable ops (what ``torch.compile`` fuses)."""
+    k, batch, n, hc = x_l.shape
+    heads, channels = att.shape[1], att.shape[2]
+    pair = F.leaky_relu(x_r.unsqueeze(3) + x_l.unsqueeze(2), negative_slope)
+    score = (pair.view(k, batch, n, n, heads, channels) * att.view(k, 1, 1, 1, heads, channels)).sum(-1)
+    if mask is not None:
+        score = score.masked_fill(~mask[None, :, None, :, None], MASK_FILL)
+    alpha = torch.softmax(score, dim=3)
+    msg = alpha.unsqueeze(-1) * x_l.reshape(k, batch, 1, n, heads, channels)
+    return msg.sum(dim=3).reshape(k, batch, n, hc)
+
+
+class DenseGATv2Conv(nn.Module):
+    r"""GATv2 attention (Brody et al. 2022) on dense, masked, fully connected graphs.
+
+    For every sample, over the real nodes (mask ``m``) and with self loops:
+
+    .. math::
+
+        \alpha_{ij}^{k} = \operatorname{softmax}_{j : m_j = 1}\Big(
+            a^{k\top} \operatorname{LeakyReLU}\big(W_r^k x_i + b_r^k + W_l^k x_j + b_l^k\big)\Big),
+        \qquad
+        x_i' = m_i \Big(\big\Vert_{k=1}^{H} \textstyle\sum_j \alpha_{ij}^{k}
+            (W_l^k x_j + b_l^k)\Big) + b
+
+    (mean over heads instead of concatenation with ``concat=False``).  The same as
+    ``torch_geometric.nn.GATv2Conv(in_channels, out_channels, heads, concat, negative_slope,
+    add_self_loops=False, share_weights=share_weights)`` on the disjoint union of the
+    samples' complete graphs with self loops (``lin_l``: ``weight[..., :H C]``, ``lin_r``:
+    ``weight[..., H C:]``), except that padded nodes output zeros instead of not existing.
+    ``K`` independent copies (``n_ensemble``) run in one batched pass.
+
+    :param in_channels: input size ``F``
+    :param out_channels: size ``C`` of each head
+    :param heads: number of attention heads ``H``
+    :param concat: concatenate the heads (output ``H C``) or average them (output ``C``)
+    :param negative_slope: slope of the LeakyReLU inside the attention
+    :param share_weights: use the same matrix for sources and targets (:math:`W_l = W_r`)
+    :param bias: add the learnable output bias ``b`` (``W_l``, ``W_r`` always have biases)
+    :param n_ensemble: number of independent copies ``K``
+
+    Shapes:
+        - **input:** ``x (K | 1, B, N, F)`` or ``(B, N, F)``, ``mask (B, N)`` bool or ``None``
+          (all real)
+        - **output:** ``(K, B, N, H C)`` or ``(K, B, N, C)``
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        heads: int = 1,
+        concat: bool = True,
+        negative_slope: float = 0.2,
+        share_weights: bool = False,
+        bias: bool = True,
+        n_ensemble: int = 1,
+    ) -> None:
+        super().__init__()
+        self.in_channels = _check_positive("in_channels", in_channels)
+        self.out_channels = _check_positive("out_channels", out_channels)
+        self.heads = _check_positive("heads", heads)
+        self.concat = bool(concat)
+        self.negative_slope = float(negative_slope)
+        self.share_weights = bool(share_weights)
+        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        hc = heads * out_channels
+        # One matrix for both projections: [W_l | W_r] (one matmul per layer).
+        self.lin = EnsembleLinear(in_channels, hc if share_weights else 2 * hc, n_ensemble)
+        self.att = nn.Parameter(torch.empty(n_ensemble, heads, out_channels))
+        self.bias = nn.Parameter(torch.empty(n_ensemble, hc if concat else out_channels)) if bias else None
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        hc = self.heads * self.out_channels
+        # Xavier per projection, as two separate (F, H C) matrices.
+        xavier_uniform_(self.lin.weight, self.in_channels, hc)
+        if self.lin.bias is not None:
+            nn.init.zeros_(self.lin.bias)
+        xavier_uniform_(self.att, self.heads, self.out_channels)
+        if self.bias is not None:
+            nn.init.zeros_(self.bias)
+
+    def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        if x.dim() == 3:
+            x = x.unsqueeze(0)
+        k, h, c = self.n_ensemble, self.heads, self.out_channels
+        hc = h * c
+        batch, n = x.shape[1], x.shape[2]
+        z = self.lin(x)  # (K, B, N, HC or 2 HC)
+        if self.share_weights:
+            x_l = x_r = z
+        else:
+            x_l, x_r = z.split(hc, dim=-1)
+        out = gatv2_attention(x_l, x_r, self.att, mask, self.negative_slope)  # (K, B, N, HC)
+        if not self.concat:
+            out = out.view(k, batch, n, h, c).mean(dim=3)
+        if self.bias is not None:
+            out = out + self.bias.view(k, 1, 1, -1)
+        if mask is not None:
+            out = out * mask[None, :, :, None].to(out.dtype)
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, heads={self.heads}, "
+            f"concat={self.concat}, n_ensemble={self.n_ensemble})"
+        )
+
+
+class DensePooling(nn.Module):
+    r"""Masked pooling of the nodes to one vector per sample.
+
+    * ``"attention"`` (self-attention pooling, PyG's ``AttentionalAggregation`` with
+      ``gate_nn = Linear(F, 1, bias=False)`` and ``nn = Linear(F, F)``):
+      :math:`z = \sum_i \operatorname{softmax}_{i : m_i = 1}(w_g^\top h_i)\,(W_p h_i + b_p)`,
+      computed as :math:`W_p (\sum_i \beta_i h_i) + b_p` since the weights sum to one
+      (a gate bias would cancel in the softmax, so there is none);
+    * ``"mean"``, ``"max"``, ``"sum"`` over the real nodes.
+
+    A sample without any real node pools to zeros (never NaN).
+
+    :param channels: node size ``F`` (also the output size)
+    :param pooling: ``"attention"``, ``"mean"``, ``"max"`` or ``"sum"``
+    :param n_ensemble: number of independent copies ``K``
+
+    Shapes:
+        - **input:** ``h (K, B, N, F)`` or ``(B, N, F)``, ``mask (B, N)`` bool or ``None``
+        - **output:** ``(K, B, F)``
+    """
+
+    def __init__(self, channels: int, pooling: str = "attention", n_ensemble: int = 1) -> None:
+        super().__init__()
+        self.channels = _check_positive("channels", channels)
+        self.pooling = _choice("pooling", pooling, POOLINGS)
+        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.gate: Optional[EnsembleLinear] = None
+        self.value: Optional[EnsembleLinear] = None
+        if pooling == "attention":
+            self.gate = EnsembleLinear(channels, 1, n_ensemble, bias=False)
+            self.value = EnsembleLinear(channels, channels, n_ensemble)
+
+    def reset_parameters(self) -> None:
+        if self.gate is not None and self.value is not None:
+            self.gate.reset_parameters()
+            self.value.reset_parameters()
+
+    def forward(self, h: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        if h.dim() == 3:
+            h = h.unsqueeze(0)
+        if self.pooling == "attention":
+            assert self.gate is not None and self.value is not None
+            gate = self.gate(h)  # (K, B, N, 1)
+            if mask is not None:
+                m = mask[None, :, :, None]  # (1, B, N, 1)
+                gate = gate.masked_fill(~m, MASK_FILL)
+                h = h * m.to(h.dtype)
+            beta = torch.softmax(gate, dim=2)
+            pooled = torch.matmul(beta.transpose(2, 3), h).squeeze(2)  # (K, B, F)
+            return self.value(pooled)
+        if mask is None:
+            if self.pooling == "max":
+                return h.amax(dim=2)
+            return h.mean(dim=2) if self.pooling == "mean" else h.sum(dim=2)
+        m = mask[None, :, :, None]
+        if self.pooling == "max":
+            pooled = h.masked_fill(~m, MASK_FILL).amax(dim=2)
+            return pooled.masked_fill(~mask.any(dim=1)[None, :, None], 0.0)
+        pooled = (h * m.to(h.dtype)).sum(dim=2)
+        if self.pooling == "mean":
+            count = mask.sum(dim=1).clamp(min=1).to(h.dtype)
+            return pooled / count[None, :, None]
+        return pooled
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}({self.channels}, pooling={self.pooling!r}, n_ensemble={self.n_ensemble})"
+
+
+def _round_sizes(embed_dim: int, heads: int, concat: bool) -> int:
+    """Per-head size so that every round outputs ``embed_dim`` channels."""
+    if concat:
+        if embed_dim % heads:
+            raise ValueError(
+                f"embed_dim ({embed_dim}) must be divisible by heads ({heads}) when the heads are "
+                "concatenated (concat=True)"
+            )
+        return embed_dim // heads
+    return embed_dim
+
+
+class DenseGraphNetwork(nn.Module):
+    r"""Embedding, ``n_rounds`` of masked dense GATv2 message passing, pooling.
+
+    See the module docstring for the equations.  Every round maps ``embed_dim`` to
+    ``embed_dim`` channels (``embed_dim / heads`` per head when concatenating).
+
+    :param in_channels: node size (28 for the actor, 28 + action size for the critics)
+    :param embed_dim: size of the input embedding, of every round and of the pooled vector
+    :param n_rounds: number of message-passing rounds ``T``
+    :param heads: attention heads per round
+    :param concat: concatenate (True) or average (False) the heads
+    :param shared_rounds: one GATv2 layer and LayerNorm applied ``n_rounds`` times (weight
+        sharing) instead of one per round
+    :param layer_norm: LayerNorm after every round
+    :param pooling: ``"attention"``, ``"mean"``, ``"max"`` or ``"sum"``
+    :param activation_fn: activation class (instantiated without arguments)
+    :param negative_slope: LeakyReLU slope inside the attention
+    :param n_ensemble: number of independent copies ``K`` (batched)
+
+    Shapes:
+        - **input:** nodes ``(B, N, in_channels)`` or ``(K, B, N, in_channels)``,
+          mask ``(B, N)`` bool or ``None``
+        - **output:** ``(K, B, embed_dim)``
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        embed_dim: int = 64,
+        n_rounds: int = 3,
+        heads: int = 4,
+        concat: bool = True,
+        shared_rounds: bool = False,
+        layer_norm: bool = True,
+        pooling: str = "attention",
+        activation_fn: Type[nn.Module] = nn.LeakyReLU,
+        negative_slope: float = 0.2,
+        n_ensemble: int = 1,
+    ) -> None:
+        super().__init__()
+        self.in_channels = _check_positive("in_channels", in_channels)
+        self.embed_dim = _check_positive("embed_dim", embed_dim)
+        self.n_rounds = _check_positive("n_rounds", n_rounds)
+        self.heads = _check_positive("heads", heads)
+        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.shared_rounds = bool(shared_rounds)
+        head_dim = _round_sizes(embed_dim, heads, concat)
+        self.embed = EnsembleLinear(in_channels, embed_dim, n_ensemble)
+        n_layers = 1 if shared_rounds else n_rounds
+        self.convs = nn.ModuleList(
+            DenseGATv2Conv(embed_dim, head_dim, heads, concat, negative_slope, n_ensemble=n_ensemble)
+            for _ in range(n_layers)
+        )
+        self.norms = (
+            nn.ModuleList(EnsembleLayerNorm(embed_dim, n_ensemble) for _ in range(n_layers)) if layer_norm else None
+        )
+        self.act = activation_fn()
+        self.pool = DensePooling(embed_dim, pooling, n_ensemble)
+
+    def reset_parameters(self) -> None:
+        for module in self.modules():
+            reset = getattr(module, "reset_parameters", None)
+            if module is not self and callable(reset):
+                reset()
+
+    def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        if x.dim() == 3:
+            x = x.unsqueeze(0)
+        h = self.act(self.embed(x))
+        for t in range(self.n_rounds):
+            layer = 0 if self.shared_rounds else t
+            h = self.convs[layer](h, mask)
+            if self.norms is not None:
+                h = self.norms[layer](h)
+            h = self.act(h)
+        return self.pool(h, mask)
+
+
+class PyGGraphNetwork(nn.Module):
+    r"""The same network as :class:`DenseGraphNetwork` with torch-geometric layers.
+
+    Builds the disjoint union of the samples' graphs (:func:`batched_edge_index`, padded
+    nodes removed) and runs ``GATv2Conv`` (explicit sizes, ``add_self_loops=False`` since the
+    edges hold the self loops), ``LayerNorm`` per node, and ``AttentionalAggregation`` /
+    ``MeanAggregation`` / ``MaxAggregation`` / ``SumAggregation``.  Only ``n_ensemble = 1``.
+    Parameters as :class:`DenseGraphNetwork`.
+
+    Shapes:
+        - **input:** nodes ``(B, N, in_channels)``, mask ``(B, N)`` bool or ``None``
+        - **output:** ``(1, B, embed_dim)``
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        embed_dim: int = 64,
+        n_rounds: int = 3,
+        heads: int = 4,
+        concat: bool = True,
+        shared_rounds: bool = False,
+        layer_norm: bool = True,
+        pooling: str = "attention",
+        activation_fn: Type[nn.Module] = nn.LeakyReLU,
+        negative_slope: float = 0.2,
+        n_ensemble: int = 1,
+    ) -> None:
+        super().__init__()
+        from torch_geometric.nn import GATv2Conv, aggr
+
+        if n_ensemble != 1:
+            raise ValueError(f"the pyg backend runs one network (n_ensemble=1), got n_ensemble={n_ensemble}")
+        self.in_channels = _check_positive("in_channels", in_channels)
+        self.embed_dim = _check_positive("embed_dim", embed_dim)
+        self.n_rounds = _check_positive("n_rounds", n_rounds)
+        self.shared_rounds = bool(shared_rounds)
+        self.n_ensemble = 1
+        head_dim = _round_sizes(embed_dim, heads, concat)
+        _choice("pooling", pooling, POOLINGS)
+        self.embed = nn.Linear(in_channels, embed_dim)
+        n_layers = 1 if shared_rounds else n_rounds
+        self.convs = nn.ModuleList(
+            GATv2Conv(
+                embed_dim, head_dim, heads=heads, concat=concat, negative_slope=negative_slope, add_self_loops=False
+            )
+            for _ in range(n_layers)
+        )
+        self.norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(n_layers)) if layer_norm else None
+        self.act = activation_fn()
+        if pooling == "attention":
+            self.pool = aggr.AttentionalAggregation(
+                gate_nn=nn.Linear(embed_dim, 1, bias=False), nn=nn.Linear(embed_dim, embed_dim)
+            )
+        else:
+            self.pool = {"mean": aggr.MeanAggregation, "max": aggr.MaxAggregation, "sum": aggr.SumAggregation}[
+                pooling
+            ]()
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                xavier_uniform_(module.weight, module.in_features, module.out_features)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+        for conv in self.convs:
+            getattr(conv, "reset_parameters")()  # noqa: B009  (glorot weights and attention, zero biases)
+
+    def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        if x.dim() == 4:
+            if x.shape[0] != 1:
+                raise ValueError(f"the pyg backend takes (B, N, F) nodes, got {tuple(x.shape)}")
+            x = x[0]
+        batch_size = x.shape[0]
+        flat, edge_index, batch = batched_edge_index(x, mask)
+        h = self.act(self.embed(flat))
+        for t in range(self.n_rounds):
+            layer = 0 if self.shared_rounds else t
+            h = self.convs[layer](h, edge_index)
+            if self.norms is not None:
+                h = self.norms[layer](h)
+            h = self.act(h)
+        return self.pool(h, batch, dim_size=batch_size).unsqueeze(0)
+
+
+def make_graph_network(in_channels: int, backend: str = "dense", **kwargs: Any) -> nn.Module:
+    """A :class:`DenseGraphNetwork` (``backend="dense"``) or :class:`PyGGraphNetwork` (``"pyg"``)."""
+    cls = {"dense": DenseGraphNetwork, "pyg": PyGGraphNetwork}[_choice("backend", backend, BACKENDS)]
+    return cls(in_channels, **kwargs)
+
+
+class GraphFeaturesExtractor(BaseFeaturesExtractor):
+    r"""Relational features extractor for FetchBlockConstruction observations (any SB3 algorithm).
+
+    Builds one node per block, :math:`X_i = [\text{robot} \| \text{block}_i \| \text{goal}_i]`
+    (28 values; the gripper slot of ``desired_goal`` is dropped), runs
+    :class:`DenseGraphNetwork` on the complete graph of each sample and returns the pooled
+    ``embed_dim`` vector.  ``N`` is read from the spaces; padded observations (``block_mask``)
+    mask their padded nodes out of attention and pooling.  The parameters do not depend on
+    ``N``: a state dict fits every number of blocks.
+
+    Use it with any algorithm::
+
+        SAC("MultiInputPolicy", env, policy_kwargs=dict(
+            features_extractor_class=GraphFeaturesExtractor,
+            features_extractor_kwargs=dict(embed_dim=64)))
+
+    :param observation_space: the Dict space of a FetchBlockConstruction env
+    :param embed_dim: input embedding, message-passing and output size (Table 2: 64)
+    :param n_rounds: message-passing rounds (3)
+    :param heads: GATv2 attention heads per round (4)
+    :param concat: concatenate the heads (``embed_dim / heads`` channels each) or average them
+    :param shared_rounds: share one layer's weights across rounds (False: unshared)
+    :param layer_norm: LayerNorm after every round (True)
+    :param pooling: ``"attention"`` (self-attention pooling, default), ``"mean"``, ``"max"``, ``"sum"``
+    :param activation_fn: activation class (``nn.LeakyReLU``)
+    :param negative_slope: LeakyReLU slope inside the GATv2 attention (0.2)
+    :param backend: ``"dense"`` (default, fast) or ``"pyg"`` (torch-geometric layers)
+    :raises ValueError: if ``observation_space`` is not a FetchBlockConstruction Dict space
+
+    Shapes:
+        - **input:** dict of ``observation (B, 10 + 15 M)``, ``achieved_goal (B, 3 M + 3)``,
+          ``desired_goal (B, 3 M + 3)``, optionally ``block_mask (B, M)``
+        - **output:** ``(B, embed_dim)``
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        embed_dim: int = 64,
+        n_rounds: int = 3,
+        heads: int = 4,
+        concat: bool = True,
+        shared_rounds: bool = False,
+        layer_norm: bool = True,
+        pooling: str = "attention",
+        activation_fn: Type[nn.Module] = nn.LeakyReLU,
+        negative_slope: float = 0.2,
+        backend: str = "dense",
+    ) -> None:
+        graph = BlockGraph(observation_space)  # validates the space before anything else
+        super().__init__(observation_space, features_dim=_check_positive("embed_dim", embed_dim))
+        self.graph = graph
+        self.backend = backend
+        self.gnn = make_graph_network(
+            NODE_DIM,
+            backend,
+            embed_dim=embed_dim,
+            n_rounds=n_rounds,
+            heads=heads,
+            concat=concat,
+            shared_rounds=shared_rounds,
+            layer_norm=layer_norm,
+            pooling=pooling,
+            activation_fn=activation_fn,
+            negative_slope=negative_slope,
+        )
+
+    def forward(self, observations: Dict[str, Tensor]) -> Tensor:  # type: ignore[override]
+        nodes, mask = self.graph(observations)
+        return self.gnn(nodes, mask)[0]

@@ -1,0 +1,194 @@
+r"""From a FetchBlockConstruction observation to a graph of blocks.
+
+With ``M`` block slots, the Dict observation holds
+
+.. math::
+
+    o = [\,r \in \mathbb{R}^{10},\; b_1, \dots, b_M \in \mathbb{R}^{15}\,],\qquad
+    g = [\,g_1, \dots, g_M \in \mathbb{R}^{3},\; g_{M+1} \in \mathbb{R}^{3}\,]
+
+(``observation`` and ``desired_goal``), and the graph has one node per block slot:
+
+.. math::
+
+    X_i = [\,r \,\|\, b_i \,\|\, g_i\,] \in \mathbb{R}^{28}, \qquad i = 1, \dots, M,
+
+optionally followed by the action, :math:`[X_i \,\|\, a]` (the critics' nodes).  The last
+goal slot :math:`g_{M+1}` (the gripper's, relabelled by HER) is dropped.  ``M`` is inferred
+from the spaces, :math:`M = (\dim o - 10) / 15`.
+
+The edges are those of a complete graph with self loops over the real nodes of one sample,
+:math:`\mathcal{E} = \{(j, i) : m_i = m_j = 1\}`, where ``m`` is the ``block_mask`` of the
+padded (``max_blocks``) observations and all ones otherwise.  The dense layers of
+:mod:`sb3_blocks.models.extractors` use the mask directly; :func:`batched_edge_index` gives
+the same graph as a PyG disjoint union (one graph per sample, padded nodes removed).
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Mapping, Optional, Tuple
+
+import torch
+from gymnasium import spaces
+from torch import Tensor, nn
+
+#: Robot part of ``observation``: gripper position (3), fingers (2), their velocities (3 + 2).
+ROBOT_DIM = 10
+#: Per-block part of ``observation``.
+BLOCK_DIM = 15
+#: Per-block part of ``desired_goal``.
+GOAL_DIM = 3
+#: Size of one node, ``[robot, block i, goal i]``.
+NODE_DIM = ROBOT_DIM + BLOCK_DIM + GOAL_DIM
+#: Keys every FetchBlockConstruction observation has (``block_mask`` is optional).
+REQUIRED_KEYS = ("observation", "achieved_goal", "desired_goal")
+MASK_KEY = "block_mask"
+
+
+def _flat_dim(space: spaces.Space, key: str) -> int:
+    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"observation_space[{key!r}] must be a 1-d Box, got {space}")
+    return int(space.shape[0])
+
+
+def block_slots(observation_space: spaces.Space) -> Tuple[int, bool]:
+    """Number of block slots ``M`` and whether the observations are padded (have ``block_mask``).
+
+    :param observation_space: the Dict space of a FetchBlockConstruction env
+    :raises ValueError: if the space is not a FetchBlockConstruction Dict: missing keys
+        (``observation``, ``achieved_goal``, ``desired_goal``, optionally ``block_mask``),
+        or sizes that do not fit ``10 + 15 M``, ``3 M + 3`` and ``M``
+    """
+    expected = ", ".join(REQUIRED_KEYS) + f" (and optionally {MASK_KEY})"
+    if not isinstance(observation_space, spaces.Dict):
+        raise ValueError(
+            f"expected a FetchBlockConstruction Dict observation space with keys {expected}, "
+            f"got {type(observation_space).__name__}"
+        )
+    keys = set(observation_space.spaces)
+    missing = [key for key in REQUIRED_KEYS if key not in keys]
+    extra = sorted(keys - set(REQUIRED_KEYS) - {MASK_KEY})
+    if missing or extra:
+        raise ValueError(
+            f"expected a FetchBlockConstruction Dict observation space with keys {expected}; "
+            f"missing {missing}, unexpected {extra}"
+        )
+    obs_dim = _flat_dim(observation_space["observation"], "observation")
+    n_slots, rest = divmod(obs_dim - ROBOT_DIM, BLOCK_DIM)
+    if obs_dim <= ROBOT_DIM or rest:
+        raise ValueError(
+            f"observation has {obs_dim} entries; a FetchBlockConstruction observation has "
+            f"{ROBOT_DIM} + {BLOCK_DIM} M entries for M >= 1 blocks"
+        )
+    for key in ("achieved_goal", "desired_goal"):
+        dim = _flat_dim(observation_space[key], key)
+        if dim != GOAL_DIM * (n_slots + 1):
+            raise ValueError(
+                f"{key} has {dim} entries, expected 3 M + 3 = {GOAL_DIM * (n_slots + 1)} "
+                f"for the M = {n_slots} blocks of the observation"
+            )
+    padded = MASK_KEY in keys
+    mask_dim = _flat_dim(observation_space[MASK_KEY], MASK_KEY) if padded else n_slots
+    if mask_dim != n_slots:
+        raise ValueError(f"block_mask has {mask_dim} entries, expected M = {n_slots}")
+    return n_slots, padded
+
+
+class BlockGraph(nn.Module):
+    r"""Node features and mask of the block graph, :math:`X_i = [r \| b_i \| g_i (\| a)]`.
+
+    No parameters; a module so that it moves and saves with the networks that use it.
+
+    :param observation_space: the Dict space of a FetchBlockConstruction env (any ``M``,
+        padded or not)
+    :param action_dim: if > 0, :meth:`forward` expects an action and appends it to every node
+
+    Shapes:
+        - **input:** a dict of float tensors ``observation (B, 10 + 15 M)``,
+          ``desired_goal (B, 3 M + 3)``, optionally ``block_mask (B, M)``;
+          action ``(B, action_dim)``
+        - **output:** nodes ``(B, M, 28 + action_dim)`` and a bool mask ``(B, M)`` of the real
+          nodes, or ``None`` when the observations are not padded (every node is real)
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_dim: int = 0) -> None:
+        super().__init__()
+        self.n_slots, self.padded = block_slots(observation_space)
+        self.action_dim = int(action_dim)
+        self.node_dim = NODE_DIM + self.action_dim
+
+    def forward(self, obs: Mapping[str, Tensor], action: Optional[Tensor] = None) -> Tuple[Tensor, Optional[Tensor]]:
+        """:param obs: observation batch (see the class docstring)
+        :param action: ``(B, action_dim)``, required iff ``action_dim > 0``
+        :return: ``(nodes, mask)``
+        """
+        state = obs["observation"]
+        batch, m = state.shape[0], self.n_slots
+        parts = [
+            state[:, None, :ROBOT_DIM].expand(batch, m, ROBOT_DIM),
+            state[:, ROBOT_DIM:].reshape(batch, m, BLOCK_DIM),
+            obs["desired_goal"][:, : GOAL_DIM * m].reshape(batch, m, GOAL_DIM),
+        ]
+        if self.action_dim:
+            if action is None or action.shape[-1] != self.action_dim:
+                got = None if action is None else tuple(action.shape)
+                raise ValueError(f"expected an action of shape (B, {self.action_dim}), got {got}")
+            parts.append(action[:, None, :].expand(batch, m, self.action_dim).to(state.dtype))
+        elif action is not None:
+            raise ValueError("this BlockGraph was built with action_dim=0 but received an action")
+        nodes = torch.cat(parts, dim=-1)
+        mask = obs[MASK_KEY] > 0.5 if self.padded else None
+        return nodes, mask
+
+    def extra_repr(self) -> str:
+        return f"n_slots={self.n_slots}, padded={self.padded}, node_dim={self.node_dim}"
+
+
+_EDGE_CACHE: Dict[Tuple[int, int, str], Tensor] = {}
+
+
+def complete_edge_index(n_nodes: int, n_graphs: int = 1, device: torch.device | str = "cpu") -> Tensor:
+    """Edges ``(2, n_graphs n^2)`` (sources, targets) of ``n_graphs`` disjoint complete graphs
+    with self loops on ``n_nodes`` nodes each; graph ``k`` holds nodes ``k n .. k n + n - 1``.
+
+    Cached per ``(n_nodes, n_graphs, device)``: the unpadded case builds no index after the
+    first call.
+    """
+    key = (int(n_nodes), int(n_graphs), str(torch.device(device)))
+    cached = _EDGE_CACHE.get(key)
+    if cached is None:
+        local = torch.arange(n_nodes, device=device)
+        src = local.repeat(n_nodes)  # j, varying fastest
+        dst = local.repeat_interleave(n_nodes)  # i
+        offsets = (torch.arange(n_graphs, device=device) * n_nodes)[:, None]
+        cached = torch.stack([(src + offsets).reshape(-1), (dst + offsets).reshape(-1)])
+        if len(_EDGE_CACHE) > 256:
+            _EDGE_CACHE.clear()
+        _EDGE_CACHE[key] = cached
+    return cached
+
+
+def batched_edge_index(nodes: Tensor, mask: Optional[Tensor] = None) -> Tuple[Tensor, Tensor, Tensor]:
+    """The batch of block graphs as one PyG disjoint union, padded nodes removed.
+
+    :param nodes: ``(B, M, F)``
+    :param mask: ``(B, M)`` bool of the real nodes, or ``None`` (all real)
+    :return: ``x (R, F)`` (the real nodes, sample-major), ``edge_index (2, E)`` of the
+        complete graphs with self loops within each sample, and ``batch (R,)`` (the sample of
+        each node); ``R = mask.sum()``
+    """
+    batch_size, m, _ = nodes.shape
+    device = nodes.device
+    if mask is None:
+        x = nodes.reshape(batch_size * m, -1)
+        edge_index = complete_edge_index(m, batch_size, device)
+        batch = torch.arange(batch_size, device=device).repeat_interleave(m)
+        return x, edge_index, batch
+    flat_mask = mask.reshape(-1)
+    full = complete_edge_index(m, batch_size, device)
+    keep = flat_mask[full[0]] & flat_mask[full[1]]
+    new_id = torch.cumsum(flat_mask.long(), 0) - 1  # index among the real nodes
+    edge_index = new_id[full[:, keep]]
+    x = nodes.reshape(batch_size * m, -1)[flat_mask]
+    batch = torch.arange(batch_size, device=device).repeat_interleave(m)[flat_mask]
+    return x, edge_index, batch

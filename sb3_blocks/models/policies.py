@@ -1,0 +1,352 @@
+r"""Graph-aware SAC policy: relational actor and critics for FetchBlockConstruction.
+
+* **Actor**: SB3's SAC :class:`~stable_baselines3.sac.policies.Actor` on a
+  :class:`~sb3_blocks.models.extractors.GraphFeaturesExtractor`:
+  nodes :math:`X_i` -> graph network -> pooled 64-d vector -> MLP ``[64, 64, 64]`` ->
+  squashed Gaussian.  Xavier initialisation everywhere; the mean and log-std heads are
+  scaled down (``head_init_gain``) so that the initial policy has a mean near 0 and a
+  log-std near 0 (unit variance, section 7.2.1).
+* **Critics** (:class:`GraphContinuousCritic`): the action enters every node,
+  :math:`[X_i \| a]`, *before* message passing; each of the ``n_critics`` critics has its own
+  graph network and MLP head to :math:`Q(s, a)`.  With the dense backend the critics run as
+  one batched pass over stacked weights (``fuse_critics=True``; their parameters stay
+  independent).  The target critics are made and updated by SB3's own ``SACPolicy._build``
+  and ``SAC.train``.
+
+Usage::
+
+    import sb3_blocks
+    from stable_baselines3 import SAC, HerReplayBuffer
+    from sb3_blocks.models import GraphSACPolicy, GraphSAC
+
+    model = SAC(GraphSACPolicy, env, replay_buffer_class=HerReplayBuffer)
+    # or by a short name, with this package's SAC subclass (SB3's own aliases are untouched):
+    model = GraphSAC("GraphPolicy", env, replay_buffer_class=HerReplayBuffer)
+    # saved models load with the plain SB3 class as well, once sb3_blocks is importable:
+    model = SAC.load("model.zip")
+
+The short name lives only in :attr:`GraphSAC.policy_aliases`
+(``{**SAC.policy_aliases, "GraphPolicy": GraphSACPolicy}``); ``SAC.policy_aliases`` is
+not modified.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type, Union, cast
+
+import torch
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim, preprocess_obs
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import Actor, SACPolicy
+from torch import Tensor, nn
+
+from sb3_blocks.models.extractors import (
+    DenseGraphNetwork,
+    EnsembleLinear,
+    GraphFeaturesExtractor,
+    PyGGraphNetwork,
+    make_graph_network,
+    xavier_uniform_,
+)
+from sb3_blocks.models.graph import BlockGraph
+
+#: Keyword arguments of the graph networks (those of :class:`GraphFeaturesExtractor`).
+GRAPH_KWARGS = (
+    "embed_dim",
+    "n_rounds",
+    "heads",
+    "concat",
+    "shared_rounds",
+    "layer_norm",
+    "pooling",
+    "activation_fn",
+    "negative_slope",
+    "backend",
+)
+
+
+class GraphQNetwork(nn.Module):
+    r"""``K`` independent Q networks: graph network on :math:`[X_i \| a]`, then an MLP to one value.
+
+    :param in_channels: node size (28 + action size)
+    :param net_arch: hidden sizes of the MLP head after pooling
+    :param activation_fn: activation class of the MLP head
+    :param n_ensemble: number of critics ``K`` run together (dense backend only)
+    :param graph_kwargs: keyword arguments of the graph network (see :data:`GRAPH_KWARGS`)
+
+    Shapes:
+        - **input:** nodes ``(B, N, in_channels)``, mask ``(B, N)`` bool or ``None``
+        - **output:** ``(K, B, 1)``
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        net_arch: List[int],
+        activation_fn: Type[nn.Module] = nn.LeakyReLU,
+        n_ensemble: int = 1,
+        graph_kwargs: Optional[Dict[str, Any]] = None,
+    ) -> None:
+        super().__init__()
+        graph_kwargs = dict(graph_kwargs or {})
+        backend = graph_kwargs.pop("backend", "dense")
+        self.gnn = make_graph_network(in_channels, backend, n_ensemble=n_ensemble, **graph_kwargs)
+        sizes = [cast(int, self.gnn.embed_dim), *net_arch]
+        layers: List[nn.Module] = []
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            layers += [EnsembleLinear(fan_in, fan_out, n_ensemble), activation_fn()]
+        layers.append(EnsembleLinear(sizes[-1], 1, n_ensemble))
+        self.head = nn.Sequential(*layers)
+
+    def forward(self, nodes: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        return self.head(self.gnn(nodes, mask))
+
+
+class GraphContinuousCritic(BaseModel):
+    r"""``n_critics`` graph critics :math:`Q_k(s, a)`, the action in every node.
+
+    A drop-in for SB3's ``ContinuousCritic`` (same ``forward`` / ``q1_forward`` outputs).
+
+    :param observation_space: the Dict space of a FetchBlockConstruction env
+    :param action_space: the Box action space
+    :param net_arch: hidden sizes of each critic's MLP head after pooling
+    :param activation_fn: activation class of the MLP heads
+    :param normalize_images: unused (no images), kept for SB3's signature
+    :param n_critics: number of critics
+    :param share_features_extractor: must be False: the action enters the graph, so there
+        are no action-free features to share with the actor
+    :param graph_kwargs: keyword arguments of the graph networks (see :data:`GRAPH_KWARGS`)
+    :param fuse_critics: run the critics as one batched network with stacked (independent)
+        weights; only with the dense backend, ignored with ``backend="pyg"``
+    :raises ValueError: for ``share_features_extractor=True`` or a space that is not a
+        FetchBlockConstruction Dict
+
+    Shapes:
+        - **input:** an observation dict (see :class:`GraphFeaturesExtractor`), actions ``(B, A)``
+        - **output:** a tuple of ``n_critics`` tensors ``(B, 1)``
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: List[int],
+        activation_fn: Type[nn.Module] = nn.LeakyReLU,
+        normalize_images: bool = True,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        graph_kwargs: Optional[Dict[str, Any]] = None,
+        fuse_critics: bool = True,
+    ) -> None:
+        if share_features_extractor:
+            raise ValueError(
+                "GraphContinuousCritic cannot share the actor's features extractor: the action is part "
+                "of every critic node; use share_features_extractor=False"
+            )
+        super().__init__(observation_space, action_space, features_extractor=None, normalize_images=normalize_images)
+        self.graph = BlockGraph(observation_space, get_action_dim(action_space))
+        self.share_features_extractor = False
+        self.n_critics = int(n_critics)
+        self.graph_kwargs = dict(graph_kwargs or {})
+        self.fused = bool(fuse_critics) and self.graph_kwargs.get("backend", "dense") == "dense"
+        node_dim = self.graph.node_dim
+        if self.fused:
+            self.q_net = GraphQNetwork(node_dim, net_arch, activation_fn, self.n_critics, self.graph_kwargs)
+            self.q_networks: List[nn.Module] = []
+        else:
+            self.q_networks = []
+            for idx in range(self.n_critics):
+                q_net = GraphQNetwork(node_dim, net_arch, activation_fn, 1, self.graph_kwargs)
+                self.add_module(f"qf{idx}", q_net)
+                self.q_networks.append(q_net)
+
+    def _nodes(self, obs: PyTorchObs, actions: Tensor) -> Tuple[Tensor, Optional[Tensor]]:
+        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        assert isinstance(preprocessed, dict)
+        return self.graph(preprocessed, actions)
+
+    def forward(self, obs: PyTorchObs, actions: Tensor) -> Tuple[Tensor, ...]:
+        nodes, mask = self._nodes(obs, actions)
+        if self.fused:
+            return tuple(self.q_net(nodes, mask).unbind(0))
+        return tuple(q_net(nodes, mask)[0] for q_net in self.q_networks)
+
+    def q1_forward(self, obs: PyTorchObs, actions: Tensor) -> Tensor:
+        """The first critic's value only (``(B, 1)``), as SB3's ``ContinuousCritic.q1_forward``."""
+        nodes, mask = self._nodes(obs, actions)
+        if self.fused:
+            return self.q_net(nodes, mask)[0]
+        return self.q_networks[0](nodes, mask)[0]
+
+
+class GraphSACPolicy(SACPolicy):
+    r"""SAC policy with a relational actor and relational critics (seed 000, Table 2).
+
+    Accepts every argument of SB3's :class:`~stable_baselines3.sac.policies.SACPolicy`, with
+    graph defaults, plus the graph ones below.  The graph network's settings are
+    ``features_extractor_kwargs`` (those of :class:`GraphFeaturesExtractor`: ``embed_dim``,
+    ``n_rounds``, ``heads``, ``concat``, ``shared_rounds``, ``layer_norm``, ``pooling``,
+    ``activation_fn``, ``negative_slope``, ``backend``); the critics use the same unless
+    ``critic_graph_kwargs`` is given.
+
+    :param observation_space: the Dict space of a FetchBlockConstruction env (any ``N``,
+        padded or not)
+    :param action_space: the Box action space
+    :param lr_schedule: learning-rate schedule
+    :param net_arch: hidden sizes of the MLPs after pooling, a list for both or
+        ``dict(pi=[...], qf=[...])`` (default ``[64, 64, 64]``)
+    :param activation_fn: activation of those MLPs (``nn.LeakyReLU``)
+    :param use_sde: gSDE exploration (as SB3)
+    :param log_std_init: initial log-std with gSDE (as SB3)
+    :param use_expln: as SB3
+    :param clip_mean: as SB3
+    :param features_extractor_class: the actor's extractor (:class:`GraphFeaturesExtractor`)
+    :param features_extractor_kwargs: its keyword arguments
+    :param normalize_images: unused (no images)
+    :param optimizer_class: optimizer (Adam)
+    :param optimizer_kwargs: optimizer keyword arguments
+    :param n_critics: number of critics (2), each its own network
+    :param share_features_extractor: must be False (see :class:`GraphContinuousCritic`)
+    :param critic_graph_kwargs: graph-network keyword arguments of the critics (default: the
+        graph entries of ``features_extractor_kwargs``)
+    :param fuse_critics: evaluate the critics in one batched pass (dense backend)
+    :param head_init_gain: Xavier gain of the actor's mean and log-std layers (0.01: initial
+        mean ~ 0, log-std ~ 0)
+    :param compile_networks: ``torch.compile`` the graph networks (``nn.Module.compile``, the
+        state dict is unchanged).  Costs tens of seconds of compilation at the first calls of
+        each batch size; see ``benchmarks/bench_policy.py`` for when it pays
+    :raises ValueError: for ``share_features_extractor=True`` or a space that is not a
+        FetchBlockConstruction Dict
+    """
+
+    critic: GraphContinuousCritic  # type: ignore[assignment]
+    critic_target: GraphContinuousCritic  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: Optional[Union[List[int], Dict[str, List[int]]]] = None,
+        activation_fn: Type[nn.Module] = nn.LeakyReLU,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: Type[BaseFeaturesExtractor] = GraphFeaturesExtractor,
+        features_extractor_kwargs: Optional[Dict[str, Any]] = None,
+        normalize_images: bool = True,
+        optimizer_class: Type[torch.optim.Optimizer] = torch.optim.Adam,
+        optimizer_kwargs: Optional[Dict[str, Any]] = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        critic_graph_kwargs: Optional[Dict[str, Any]] = None,
+        fuse_critics: bool = True,
+        head_init_gain: float = 0.01,
+        compile_networks: bool = False,
+    ) -> None:
+        if share_features_extractor:
+            raise ValueError(
+                "GraphSACPolicy needs share_features_extractor=False: its critics put the action into "
+                "every node, so they cannot reuse the actor's features"
+            )
+        if critic_graph_kwargs is None:
+            source = features_extractor_kwargs or {}
+            critic_graph_kwargs = {key: value for key, value in source.items() if key in GRAPH_KWARGS}
+        unknown = sorted(set(critic_graph_kwargs) - set(GRAPH_KWARGS))
+        if unknown:
+            raise ValueError(f"unknown critic_graph_kwargs {unknown}; valid keys: {', '.join(GRAPH_KWARGS)}")
+        # Set before SACPolicy.__init__, which builds the networks (make_actor / make_critic).
+        self.critic_graph_kwargs = dict(critic_graph_kwargs)
+        self.fuse_critics = bool(fuse_critics)
+        self.head_init_gain = float(head_init_gain)
+        self.compile_networks = bool(compile_networks)
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=[64, 64, 64] if net_arch is None else net_arch,
+            activation_fn=activation_fn,
+            use_sde=use_sde,
+            log_std_init=log_std_init,
+            use_expln=use_expln,
+            clip_mean=clip_mean,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            share_features_extractor=False,
+        )
+
+    def _get_constructor_parameters(self) -> Dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            critic_graph_kwargs=self.critic_graph_kwargs,
+            fuse_critics=self.fuse_critics,
+            head_init_gain=self.head_init_gain,
+            compile_networks=self.compile_networks,
+        )
+        return data
+
+    def _maybe_compile(self, module: nn.Module) -> None:
+        if self.compile_networks:
+            for child in module.modules():
+                if isinstance(child, (DenseGraphNetwork, PyGGraphNetwork)):
+                    child.compile()
+
+    def make_actor(self, features_extractor: Optional[BaseFeaturesExtractor] = None) -> Actor:
+        """SB3's actor, re-initialised: Xavier hidden layers, small Xavier mean/log-std heads."""
+        actor = super().make_actor(features_extractor)
+        with torch.no_grad():
+            for module in actor.latent_pi.modules():
+                if isinstance(module, nn.Linear):
+                    xavier_uniform_(module.weight, module.in_features, module.out_features)
+                    nn.init.zeros_(module.bias)
+            for head in (actor.mu, actor.log_std):
+                if isinstance(head, nn.Linear):  # with gSDE, log_std is a parameter set by SB3
+                    xavier_uniform_(head.weight, head.in_features, head.out_features, self.head_init_gain)
+                    nn.init.zeros_(head.bias)
+        self._maybe_compile(actor)
+        return actor
+
+    def make_critic(self, features_extractor: Optional[BaseFeaturesExtractor] = None) -> GraphContinuousCritic:  # type: ignore[override]
+        if features_extractor is not None:
+            raise ValueError("GraphContinuousCritic builds its own graph networks; it takes no features extractor")
+        critic = GraphContinuousCritic(
+            **self.critic_kwargs,  # type: ignore[arg-type]
+            graph_kwargs=self.critic_graph_kwargs,
+            fuse_critics=self.fuse_critics,
+        ).to(self.device)
+        self._maybe_compile(critic)
+        return critic
+
+
+class GraphSAC(SAC):
+    """SB3's SAC, plus the short policy name ``"GraphPolicy"`` for :class:`GraphSACPolicy`.
+
+    Identical to :class:`stable_baselines3.SAC` otherwise; ``SAC.policy_aliases`` itself is
+    not changed.  ``GraphSAC("GraphPolicy", env, ...)`` equals ``SAC(GraphSACPolicy, env, ...)``.
+    """
+
+    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {  # type: ignore[misc]
+        **SAC.policy_aliases,
+        "GraphPolicy": GraphSACPolicy,
+    }
+
+
+GraphPolicy = GraphSACPolicy
+
+__all__ = [
+    "GRAPH_KWARGS",
+    "GraphContinuousCritic",
+    "GraphPolicy",
+    "GraphQNetwork",
+    "GraphSAC",
+    "GraphSACPolicy",
+]

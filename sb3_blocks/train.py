@@ -1,0 +1,100 @@
+"""Train an agent: ``python -m sb3_blocks.train [--env ID | --curriculum FILE] ...``.
+
+Without ``--env`` or ``--curriculum`` it runs seed 000's curriculum
+(``hyperparams/curriculum/paper.yml``).  Flags follow rl-zoo3's names.  Examples::
+
+    python -m sb3_blocks.train -n 20000                       # the paper curriculum, 20k steps
+    python -m sb3_blocks.train --eval-freq 5000 -params batch_size:512 learning_rate:5e-4 \\
+      --env FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    python -m sb3_blocks.train --resume logs/sac/paper_1 -n 100000   # 100k more steps
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import List, Optional
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_blocks.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--algo", default=None, help="sac (default), td3, or tqc (needs sb3-contrib)")
+    p.add_argument("--env", default=None, help="env id to train on, without a curriculum")
+    p.add_argument(
+        "-n",
+        "--n-timesteps",
+        type=int,
+        default=None,
+        help="env steps to train (default: the config's n_timesteps); with --resume: steps beyond the checkpoint",
+    )
+    p.add_argument("-f", "--log-folder", default="logs", help="runs go to LOG_FOLDER/ALGO/<name>_<k> (default: logs)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--device", default="auto", help="auto, cpu or cuda (default: auto)")
+    p.add_argument(
+        "-conf", "--conf-file", default=None, help="hyperparameter file, YAML or Python (default: hyperparams/ALGO.yml)"
+    )
+    p.add_argument(
+        "-params",
+        "--hyperparams",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help='override config entries, e.g. learning_rate:3e-4 policy_kwargs:"dict(net_arch=[64])"',
+    )
+    p.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="training env constructor arguments, e.g. p_start_in_gripper:0.5 max_blocks:4",
+    )
+    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (SubprocVecEnv above 1)")
+    p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations (default: curriculum's)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation (default: curriculum's)")
+    p.add_argument(
+        "--save-freq",
+        type=int,
+        default=50_000,
+        help="env steps between checkpoints, 0 for stage ends and the end only (default: 50000)",
+    )
+    p.add_argument("--keep-checkpoints", type=int, default=2, help="checkpoints kept (default: 2)")
+    p.add_argument("-tb", "--tensorboard-log", default=None, help="tensorboard folder (default: the run's logs/)")
+    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument(
+        "--curriculum", default=None, help="curriculum YAML file (default: hyperparams/curriculum/paper.yml)"
+    )
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    p.add_argument("--save-video", action="store_true", help="write an mp4 per finished stage to RUN_DIR/videos")
+    p.add_argument("--verbose", type=int, default=1, help="0 quiet, 1 progress lines (default), 2 SB3 output")
+    return p
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = parser().parse_args(argv)
+    from sb3_blocks.training import CheckpointError, ConfigError, TrainArgs, train
+    from sb3_blocks.training.config import parse_overrides
+
+    try:
+        # Every flag's destination is a TrainArgs field of the same name.
+        values = vars(args)
+        values["hyperparams"] = parse_overrides(args.hyperparams)
+        values["env_kwargs"] = parse_overrides(args.env_kwargs, "env kwarg")
+        train_args = TrainArgs(**values)
+        train(train_args)
+    except (ConfigError, CheckpointError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except (ValueError, TypeError) as error:
+        # e.g. an env or algorithm argument of the wrong type or value
+        print(f"error: {type(error).__name__}: {str(error).splitlines()[0] if str(error) else error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

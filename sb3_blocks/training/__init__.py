@@ -1,0 +1,21 @@
+"""Training: configuration, curriculum, checkpoints, the run loop (``python -m sb3_blocks.train``)."""
+
+from sb3_blocks.training.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
+from sb3_blocks.training.config import ConfigError
+from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, evaluate
+from sb3_blocks.training.trainer import TrainArgs, Trainer, train, transfer_state
+
+__all__ = [
+    "CheckpointError",
+    "ConfigError",
+    "Curriculum",
+    "CurriculumCallback",
+    "Stage",
+    "TrainArgs",
+    "Trainer",
+    "evaluate",
+    "latest_checkpoint",
+    "save_checkpoint",
+    "train",
+    "transfer_state",
+]

@@ -1,0 +1,223 @@
+"""Hyperparameter files, Python configs and command-line overrides -> SB3 keyword arguments.
+
+Files follow rl-zoo3's format: a mapping keyed by env id, with an optional ``default``
+entry that an env id without its own entry falls back to (keys of the env's entry override
+the default's).  A YAML file (``.yml`` / ``.yaml``) holds plain values; strings such as
+``"dict(net_arch=[64])"`` are evaluated in a small namespace (see :func:`evaluate_string`),
+as rl-zoo3 does.  A Python file (``.py``) exports ``hyperparams = {env_id: {...}}`` and may
+use any class directly.
+
+Besides the algorithm's constructor arguments an entry may hold these keys:
+
+* ``n_timesteps``: the training budget (env steps);
+* ``policy``: an SB3 alias (``MultiInputPolicy``), our alias ``GraphPolicy`` or a dotted path;
+* ``n_envs``: parallel training envs (``SubprocVecEnv`` above 1);
+* ``env_kwargs``: constructor arguments of the training env;
+* ``eval_env_kwargs``: constructor arguments of the evaluation env (default: none, so
+  training-only help such as ``p_start_in_gripper`` does not flatter the evaluation).
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import difflib
+import importlib
+import importlib.util
+import inspect
+import os
+from typing import Any, Dict, Iterable, Mapping, Optional, Type
+
+import yaml
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.her import HerReplayBuffer
+
+#: Keys of a hyperparameter entry that are not constructor arguments of the algorithm.
+META_KEYS = ("n_timesteps", "policy", "n_envs", "env_kwargs", "eval_env_kwargs")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message says what to fix."""
+
+
+def algorithms() -> Dict[str, Type[BaseAlgorithm]]:
+    """Algorithms the CLI knows by name (``tqc`` where sb3-contrib is installed)."""
+    algos: Dict[str, Type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3}
+    try:
+        from sb3_contrib import TQC
+
+        algos["tqc"] = TQC
+    except ImportError:  # pragma: no cover - sb3-contrib is optional
+        pass
+    return algos
+
+
+def _namespace() -> Dict[str, Any]:
+    import torch
+    from torch import nn
+
+    names: Dict[str, Any] = {"dict": dict, "list": list, "tuple": tuple, "nn": nn, "torch": torch}
+    names["HerReplayBuffer"] = HerReplayBuffer
+    try:
+        import sb3_blocks.models as models
+
+        names.update({name: getattr(models, name) for name in getattr(models, "__all__", [])})
+    except ImportError:  # pragma: no cover - models are part of the package
+        pass
+    return names
+
+
+def evaluate_string(text: str) -> Any:
+    """A Python literal (``3e-4``, ``[64, 64]``) or an expression over a small namespace
+    (``dict``, ``list``, ``tuple``, ``nn``, ``torch``, ``HerReplayBuffer`` and the classes of
+    :mod:`sb3_blocks.models`), e.g. ``dict(net_arch=[64])``; anything else stays a string."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        pass
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError:
+        return text
+    allowed = set(_namespace())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name) and node.id not in allowed:
+            return text
+    return eval(compile(tree, "<hyperparameter>", "eval"), {"__builtins__": {}}, _namespace())
+
+
+def resolve_object(value: Any, what: str) -> Any:
+    """A class from a dotted path ``package.module.Name`` (other values pass through)."""
+    if not isinstance(value, str) or "." not in value:
+        return value
+    module_name, _, name = value.rpartition(".")
+    try:
+        return getattr(importlib.import_module(module_name), name)
+    except (ImportError, AttributeError) as error:
+        raise ConfigError(f"cannot import {what} {value!r}: {error}") from error
+
+
+def _looks_like_class_path(value: Any) -> bool:
+    """``package.module.Class`` (as :func:`plain` writes classes)."""
+    return isinstance(value, str) and "." in value and value.rpartition(".")[2][:1].isupper() and " " not in value
+
+
+def load_file(path: str) -> Dict[str, Dict[str, Any]]:
+    """Read a hyperparameter file (YAML or Python) into ``{entry: {key: value}}``."""
+    if not os.path.isfile(path):
+        raise ConfigError(f"hyperparameter file not found: {path}")
+    if path.endswith(".py"):
+        spec = importlib.util.spec_from_file_location("_sb3_blocks_conf", path)
+        if spec is None or spec.loader is None:
+            raise ConfigError(f"cannot load Python config {path}")
+        module = importlib.util.module_from_spec(spec)
+        try:
+            spec.loader.exec_module(module)
+        except Exception as error:
+            raise ConfigError(f"error in Python config {path}: {type(error).__name__}: {error}") from error
+        data = getattr(module, "hyperparams", None)
+        if data is None:
+            raise ConfigError(f"Python config {path} must define a dict named 'hyperparams'")
+    elif path.endswith((".yml", ".yaml")):
+        try:
+            with open(path) as file:
+                data = yaml.safe_load(file)
+        except yaml.YAMLError as error:
+            first = str(error).splitlines()[0] if str(error) else type(error).__name__
+            raise ConfigError(f"malformed YAML in {path}: {first}") from error
+    else:
+        raise ConfigError(f"hyperparameter file must end in .yml, .yaml or .py: {path}")
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise ConfigError(f"{path} must map env ids (or 'default') to dicts of hyperparameters")
+    return data
+
+
+def select_entry(data: Mapping[str, Mapping[str, Any]], env_id: str, path: str = "config") -> Dict[str, Any]:
+    """The entry for ``env_id``: ``default`` updated with the env's own keys."""
+    if env_id not in data and "default" not in data:
+        raise ConfigError(f"{path} has no entry for {env_id} and no 'default' entry")
+    entry = copy.deepcopy(dict(data.get("default", {})))
+    entry.update(copy.deepcopy(dict(data.get(env_id, {}))))
+    return entry
+
+
+def valid_keys(algo_class: Type[BaseAlgorithm]) -> Iterable[str]:
+    params = inspect.signature(algo_class.__init__).parameters
+    # seed, device, verbose and tensorboard_log are command-line flags, not config entries
+    excluded = {"self", "policy", "env", "kwargs", "_init_setup_model", "seed", "device", "verbose", "tensorboard_log"}
+    return sorted(set(params) - excluded | set(META_KEYS))
+
+
+def check_keys(hyperparams: Mapping[str, Any], algo_class: Type[BaseAlgorithm]) -> None:
+    """Raise a :class:`ConfigError` naming the first unknown key and the closest valid one."""
+    valid = list(valid_keys(algo_class))
+    for key in hyperparams:
+        if key not in valid:
+            close = difflib.get_close_matches(key, valid, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"unknown hyperparameter {key!r} for {algo_class.__name__}{hint} (valid: {', '.join(valid)})"
+            )
+
+
+def parse_overrides(items: Optional[Iterable[str]], what: str = "hyperparameter") -> Dict[str, Any]:
+    """``["lr:3e-4", "policy_kwargs:dict(net_arch=[16])"]`` -> ``{"lr": 0.0003, ...}``."""
+    out: Dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ConfigError(f"{what} override {item!r} must look like key:value")
+        out[key] = evaluate_string(value)
+    return out
+
+
+def resolve(hyperparams: Mapping[str, Any], algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:
+    """Evaluate strings and dotted paths into objects; return a fresh dict."""
+    check_keys(hyperparams, algo_class)
+    out: Dict[str, Any] = {}
+    for key, value in hyperparams.items():
+        if isinstance(value, str) and key not in ("policy",):
+            value = evaluate_string(value)
+        if key in ("replay_buffer_class", "action_noise"):
+            value = resolve_object(value, key)
+            if value == "HerReplayBuffer":
+                value = HerReplayBuffer
+        if key == "policy_kwargs" and isinstance(value, dict):
+            value = {k: resolve_object(v, k) if _looks_like_class_path(v) else v for k, v in value.items()}
+        out[key] = value
+    if "policy" in out:
+        out["policy"] = resolve_policy(out["policy"], algo_class)
+    for key in ("replay_buffer_kwargs", "policy_kwargs", "env_kwargs", "eval_env_kwargs"):
+        if key in out and not isinstance(out[key], dict):
+            raise ConfigError(f"{key} must be a dict, got {out[key]!r}")
+    return out
+
+
+def resolve_policy(policy: Any, algo_class: Type[BaseAlgorithm]) -> Any:
+    """An alias of ``algo_class``, our ``GraphPolicy`` alias, or a dotted path to a class."""
+    if not isinstance(policy, str):
+        return policy
+    aliases = dict(getattr(algo_class, "policy_aliases", {}))
+    if issubclass(algo_class, SAC):
+        from sb3_blocks.models import GraphSAC
+
+        aliases.update(GraphSAC.policy_aliases)
+    if policy in aliases:
+        return aliases[policy]
+    if "." in policy:
+        return resolve_object(policy, "policy")
+    raise ConfigError(f"unknown policy {policy!r} for {algo_class.__name__}; valid: {', '.join(sorted(aliases))}")
+
+
+def plain(value: Any) -> Any:
+    """A YAML-friendly copy of a resolved value (classes as dotted paths)."""
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, type) or callable(value):
+        return f"{value.__module__}.{value.__qualname__}"
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return repr(value)

@@ -1,0 +1,540 @@
+"""One training run: configuration -> envs -> model -> curriculum loop -> checkpoints.
+
+:func:`train` is what ``python -m sb3_blocks.train`` calls; a Python script can call it
+with a :class:`TrainArgs` too.  A run folder holds::
+
+    config.yml            resolved configuration (file, then overrides), never rewritten
+    stage_history.json    step at which each stage began / ended, every evaluation
+    monitor/<step>_stage<k>/<rank>.monitor.csv   episodes (with is_success)
+    logs/                 SB3 scalars (progress.csv, tensorboard events)
+    checkpoints/step_*/   full state (see sb3_blocks.training.checkpoint)
+    best_model.zip        best evaluation so far (highest success rate, then return)
+    model.zip             the final model
+    videos/               with save_video: one deterministic episode per finished stage
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import shutil
+import warnings
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Type
+
+import gymnasium as gym
+import yaml
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import get_device
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.her import HerReplayBuffer
+
+from sb3_blocks.envs import make_env, parse_env_id
+from sb3_blocks.training import checkpoint as ckpt
+from sb3_blocks.training.config import (
+    ConfigError,
+    algorithms,
+    check_keys,
+    load_file,
+    plain,
+    resolve,
+    select_entry,
+)
+from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, record_video
+
+#: The repository's hyperparams/ folder (default config files).
+HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "hyperparams"
+DEFAULT_CURRICULUM = HYPERPARAMS_DIR / "curriculum" / "paper.yml"
+
+
+@dataclasses.dataclass
+class TrainArgs:
+    """Arguments of a training run (the CLI's flags, with rl-zoo3's names).
+
+    :param algo: ``sac`` (default), ``td3`` or ``tqc`` (with sb3-contrib); on resume, the run's
+    :param env: env id to train on (no curriculum); default: the curriculum's stages
+    :param n_timesteps: env steps to train (default: the config's ``n_timesteps``); with
+        ``resume``, steps to train beyond the checkpoint
+    :param log_folder: runs go to ``log_folder/algo/<name>_<k>``
+    :param seed: random seed of the model and the envs
+    :param device: ``auto``, ``cpu`` or ``cuda``
+    :param conf_file: hyperparameter file (YAML or Python); default ``hyperparams/<algo>.yml``
+    :param hyperparams: overrides of the config entry
+    :param env_kwargs: overrides of the training envs' constructor arguments
+    :param n_envs: parallel training envs (``SubprocVecEnv`` above 1)
+    :param eval_freq: env steps between evaluations (default: the curriculum's)
+    :param eval_episodes: episodes per evaluation (default: the curriculum's)
+    :param save_freq: env steps between checkpoints (0: only at stage ends and at the end)
+    :param keep_checkpoints: checkpoints kept
+    :param tensorboard_log: tensorboard root (default: the run's ``logs/``)
+    :param progress: show a progress bar
+    :param curriculum: curriculum file; default (no ``env``) ``hyperparams/curriculum/paper.yml``
+    :param resume: a run folder to continue
+    :param save_video: write an mp4 of the deterministic policy at each stage end
+    :param verbose: 0 quiet, 1 progress lines, 2 SB3 debug
+    """
+
+    algo: Optional[str] = None
+    env: Optional[str] = None
+    n_timesteps: Optional[int] = None
+    log_folder: str = "logs"
+    seed: int = 0
+    device: str = "auto"
+    conf_file: Optional[str] = None
+    hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    n_envs: Optional[int] = None
+    eval_freq: Optional[int] = None
+    eval_episodes: Optional[int] = None
+    save_freq: int = 50_000
+    keep_checkpoints: int = 2
+    tensorboard_log: Optional[str] = None
+    progress: bool = False
+    curriculum: Optional[str] = None
+    resume: Optional[str] = None
+    save_video: bool = False
+    verbose: int = 1
+
+
+def check_env_id(env_id: str) -> None:
+    """Accept registered Gymnasium ids and every id of our grammar; else a clear error."""
+    if env_id in gym.registry:
+        return
+    try:
+        parse_env_id(env_id)
+    except ValueError as error:
+        raise ConfigError(f"unknown env id {env_id!r}: {error}") from error
+
+
+def build_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """One env (ours through :func:`make_env`, any other registered id through gym.make)."""
+    if env_id.split(":")[-1].startswith("FetchBlockConstruction"):
+        return make_env(env_id, **kwargs)
+    return gym.make(env_id, **kwargs)
+
+
+def next_run_dir(log_folder: str, algo: str, name: str) -> Path:
+    """``log_folder/algo/name_<k>`` with ``k`` one above the largest existing (rl-zoo3 style)."""
+    root = Path(log_folder) / algo
+    pattern = re.compile(rf"^{re.escape(name)}_(\d+)$")
+    taken = [int(m.group(1)) for p in root.glob(f"{name}_*") if (m := pattern.match(p.name))] if root.is_dir() else []
+    return root / f"{name}_{max(taken, default=0) + 1}"
+
+
+def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
+    """Copy everything a save holds (policy with target networks, every optimizer, alpha)
+    and the counters from ``source`` to ``target`` (e.g. a model built for another N)."""
+    state_dicts, variables = source._get_torch_save_params()
+    for name in state_dicts:
+        src: Any = source
+        dst: Any = target
+        for part in name.split("."):
+            src, dst = getattr(src, part), getattr(dst, part)
+        dst.load_state_dict(src.state_dict())
+    for name in variables:
+        getattr(target, name).data.copy_(getattr(source, name).data)
+    for name in ("num_timesteps", "_n_updates", "_episode_num"):
+        setattr(target, name, getattr(source, name))
+
+
+class Trainer:
+    """Owns one run: its envs, its model, the curriculum state and the checkpoints."""
+
+    def __init__(
+        self,
+        args: TrainArgs,
+        run_dir: Path,
+        algo_class: Type[BaseAlgorithm],
+        algo_kwargs: Dict[str, Any],
+        curriculum: Curriculum,
+        n_envs: int,
+        total_timesteps: int,
+        state: Optional[Dict[str, Any]] = None,
+    ) -> None:
+        self.args = args
+        self.run_dir = run_dir
+        self.algo_class = algo_class
+        self.algo_kwargs = algo_kwargs
+        self.curriculum = curriculum
+        self.n_envs = n_envs
+        self.total_timesteps = total_timesteps
+        state = state or {}
+        self.stage: int = state.get("stage", 0)
+        self.history: List[Dict[str, Any]] = state.get("history", [])
+        self.last_eval_step: int = state.get("last_eval_step", 0)
+        self.best: Optional[List[float]] = state.get("best")
+        self.model: Any = None
+        self._checkpoint_step: Optional[int] = None
+        self.env: Optional[VecEnv] = None
+        self.eval_env: Optional[VecEnv] = None
+
+    # ------------------------------------------------------------------ envs
+    @property
+    def current(self) -> Stage:
+        return self.curriculum.stages[self.stage]
+
+    def make_train_env(self, num_timesteps: int) -> VecEnv:
+        stage = self.current
+        monitor_dir = self.run_dir / "monitor" / f"{num_timesteps:012d}_stage{self.stage}"
+        return make_vec_env(
+            lambda **kw: build_env(stage.env, **kw),
+            n_envs=self.n_envs,
+            seed=self.args.seed + 7919 * self.stage + num_timesteps,
+            env_kwargs=dict(stage.env_kwargs),
+            monitor_dir=str(monitor_dir),
+            monitor_kwargs={"info_keywords": ("is_success",)},
+            vec_env_cls=SubprocVecEnv if self.n_envs > 1 else DummyVecEnv,
+        )
+
+    def make_eval_env(self) -> VecEnv:
+        stage = self.current
+        assert stage.eval_env is not None
+        env = make_vec_env(
+            lambda **kw: build_env(stage.eval_env, **kw),  # type: ignore[arg-type]
+            n_envs=1,
+            seed=self.args.seed + 104_729 + 7919 * self.stage,
+            env_kwargs=dict(stage.eval_env_kwargs),
+        )
+        return env
+
+    def _open_envs(self) -> None:
+        self.env = self.make_train_env(self.model.num_timesteps if self.model is not None else 0)
+        self.eval_env = self.make_eval_env()
+
+    def close(self) -> None:
+        for env in (self.env, self.eval_env):
+            if env is not None:
+                env.close()
+
+    # ----------------------------------------------------------------- model
+    def new_model(self, env: VecEnv) -> BaseAlgorithm:
+        kwargs = dict(self.algo_kwargs)
+        policy = kwargs.pop("policy")
+        return self.algo_class(
+            policy, env, seed=self.args.seed, device=self.args.device, verbose=max(0, self.args.verbose - 1), **kwargs
+        )
+
+    def set_logger(self) -> None:
+        formats = ["csv", "tensorboard"]
+        if self.args.verbose >= 2:
+            formats.append("stdout")
+        folder = self.args.tensorboard_log or str(self.run_dir / "logs")
+        self.model.set_logger(configure(folder, formats))
+
+    # ----------------------------------------------------------- run state
+    def state(self) -> Dict[str, Any]:
+        return {
+            "stage": self.stage,
+            "env_id": self.current.env,
+            "history": self.history,
+            "total_timesteps": self.total_timesteps,
+            "last_eval_step": self.last_eval_step,
+            "best": self.best,
+        }
+
+    def save_checkpoint(self, force: bool = True) -> Optional[Path]:
+        """Write a checkpoint (unless ``force`` is False and one exists for this step)."""
+        if not force and self._checkpoint_step == self.model.num_timesteps:
+            return None
+        path = ckpt.save_checkpoint(self.run_dir, self.model, self.state(), keep=self.args.keep_checkpoints)
+        self._checkpoint_step = self.model.num_timesteps
+        self._log(f"checkpoint {path.name}")
+        return path
+
+    def _write_history(self) -> None:
+        ckpt.write_json_atomic(self.run_dir / "stage_history.json", self.history)
+
+    def _begin_stage(self) -> None:
+        if len(self.history) <= self.stage:
+            self.history.append(
+                {
+                    "stage": self.stage,
+                    "name": self.current.name,
+                    "env": self.current.env,
+                    "started_at_step": int(self.model.num_timesteps),
+                    "completed_at_step": None,
+                    "success_rate": None,
+                    "evaluations": [],
+                }
+            )
+            self._write_history()
+
+    def on_evaluation(self, result: Dict[str, float]) -> None:
+        """Record an evaluation; keep the best model."""
+        step = int(self.model.num_timesteps)
+        self.last_eval_step = step
+        entry = self.history[self.stage]
+        entry["evaluations"].append({"step": step, **result})
+        entry["success_rate"] = result["success_rate"]
+        score = [self.stage, result["success_rate"], result["mean_reward"]]
+        if self.best is None or score > self.best:
+            self.best = score
+            tmp = self.run_dir / ".best_model.tmp.zip"
+            self.model.save(tmp)
+            os.replace(tmp, self.run_dir / "best_model.zip")
+        self._write_history()
+        self._log(
+            f"step {step}: stage {self.stage} ({self.current.name}) success {result['success_rate']:.2f} "
+            f"return {result['mean_reward']:.1f}"
+        )
+
+    def _log(self, message: str) -> None:
+        if self.args.verbose >= 1:
+            print(f"[sb3_blocks.train] {message}", flush=True)
+
+    # ------------------------------------------------------------ the loop
+    def _advance(self) -> bool:
+        """Finish the current stage; switch to the next.  False when the curriculum is done."""
+        entry = self.history[self.stage]
+        entry["completed_at_step"] = int(self.model.num_timesteps)
+        self._write_history()
+        if self.args.save_video:
+            self.save_video()
+        if self.stage + 1 >= len(self.curriculum.stages):
+            self._log(f"curriculum complete at step {self.model.num_timesteps}")
+            return False
+        self.stage += 1
+        self._log(f"advancing to stage {self.stage}: {self.current.name}")
+        old_env, old_eval = self.env, self.eval_env
+        self._open_envs()
+        assert self.env is not None
+        same_spaces = (
+            self.env.observation_space == self.model.observation_space
+            and self.env.action_space == self.model.action_space
+        )
+        if same_spaces:
+            buffer = self.model.replay_buffer
+            keep = self.curriculum.keep_replay_buffer
+            if keep and isinstance(buffer, HerReplayBuffer):
+                with warnings.catch_warnings():  # ending the unfinished episodes is intended here
+                    warnings.simplefilter("ignore", UserWarning)
+                    buffer.truncate_last_trajectory()
+                buffer.env = self.env  # relabel with the new stage's compute_reward
+            self.model.set_env(self.env)
+            if not keep:
+                self._fresh_buffer()
+                self._delay_learning()
+        else:
+            model = self.new_model(self.env)
+            transfer_state(self.model, model)
+            model.set_logger(self.model.logger)
+            self.model = model
+            self._delay_learning()
+        for env in (old_env, old_eval):
+            if env is not None:
+                env.close()
+        self._begin_stage()
+        self.save_checkpoint()
+        return True
+
+    def _delay_learning(self) -> None:
+        """An empty buffer must collect complete episodes before HER can sample from it."""
+        starts = int(self.algo_kwargs.get("learning_starts", self.model.learning_starts))
+        self.model.learning_starts = self.model.num_timesteps + starts
+
+    def _fresh_buffer(self) -> None:
+        model = self.model
+        kwargs = dict(model.replay_buffer_kwargs)
+        if issubclass(model.replay_buffer_class, HerReplayBuffer):
+            kwargs["env"] = model.env
+        model.replay_buffer = model.replay_buffer_class(
+            model.buffer_size,
+            model.observation_space,
+            model.action_space,
+            device=model.device,
+            n_envs=model.n_envs,
+            optimize_memory_usage=model.optimize_memory_usage,
+            **kwargs,
+        )
+
+    def save_video(self) -> Optional[str]:
+        stage = self.current
+        eval_env = stage.eval_env or stage.env
+        path = self.run_dir / "videos" / f"stage{self.stage}_step{self.model.num_timesteps}.mp4"
+        kwargs = {**stage.eval_env_kwargs, "render_mode": "rgb_array", "width": 320, "height": 320}
+        try:
+            out = record_video(self.model, lambda: build_env(eval_env, **kwargs), str(path), seed=self.args.seed)
+        except Exception as error:  # a failing renderer must not lose a training run
+            self._log(f"video not written: {type(error).__name__}: {error}")
+            return None
+        self._log(f"video {out}")
+        return out
+
+    def run(self) -> Path:
+        """Train until the budget is spent or the curriculum is complete."""
+        self._begin_stage()
+        callback = CurriculumCallback(self, save_freq=self.args.save_freq)
+        try:
+            while self.model.num_timesteps < self.total_timesteps:
+                remaining = self.total_timesteps - self.model.num_timesteps
+                self.model.learn(
+                    remaining, callback=callback, reset_num_timesteps=False, progress_bar=self.args.progress
+                )
+                if not callback.advance:
+                    break
+                callback = CurriculumCallback(self, save_freq=self.args.save_freq)
+                if not self._advance():
+                    break
+            self.save_checkpoint(force=False)
+            tmp = self.run_dir / ".model.tmp.zip"
+            self.model.save(tmp)
+            os.replace(tmp, self.run_dir / "model.zip")
+            if self.args.save_video and self.history[self.stage]["completed_at_step"] is None:
+                self.save_video()
+        finally:
+            self.close()
+        self._log(f"done at step {self.model.num_timesteps}: {self.run_dir}")
+        return self.run_dir
+
+
+def _split_hyperparams(args: TrainArgs, entry: Dict[str, Any], algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:
+    hyperparams = {**entry, **args.hyperparams}
+    check_keys(hyperparams, algo_class)
+    return hyperparams
+
+
+def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs: Dict[str, Any]) -> Curriculum:
+    if args.env and args.curriculum:
+        raise ConfigError("give either --env or --curriculum, not both")
+    if args.env:
+        check_env_id(args.env)
+        curriculum = Curriculum.single(args.env, env_kwargs, eval_env_kwargs)
+    else:
+        curriculum = Curriculum.from_file(args.curriculum or str(DEFAULT_CURRICULUM))
+        for stage in curriculum.stages:
+            stage.env_kwargs = {**env_kwargs, **stage.env_kwargs, **args.env_kwargs}
+            stage.eval_env_kwargs = {**eval_env_kwargs, **stage.eval_env_kwargs}
+    if args.eval_freq is not None:
+        curriculum.eval_freq = args.eval_freq
+    if args.eval_episodes is not None:
+        curriculum.eval_episodes = args.eval_episodes
+    Curriculum.__post_init__(curriculum)
+    return curriculum
+
+
+def start(args: TrainArgs) -> Trainer:
+    """Validate everything, then create the run folder and the model."""
+    algos = algorithms()
+    args = dataclasses.replace(args, algo=args.algo or "sac")
+    if args.algo not in algos:
+        raise ConfigError(f"unknown algo {args.algo!r}; valid: {', '.join(sorted(algos))}")
+    algo_class = algos[args.algo]
+    conf_file = args.conf_file or str(HYPERPARAMS_DIR / f"{args.algo}.yml")
+    data = load_file(conf_file)
+    first_env = args.env or Curriculum.from_file(args.curriculum or str(DEFAULT_CURRICULUM)).stages[0].env
+    hyperparams = _split_hyperparams(args, select_entry(data, first_env, conf_file), algo_class)
+    resolved = resolve(hyperparams, algo_class)
+    n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else resolved.pop("n_timesteps", 100_000))
+    resolved.pop("n_timesteps", None)
+    if n_timesteps < 1:
+        raise ConfigError(f"n_timesteps must be >= 1, got {n_timesteps}")
+    n_envs = int(args.n_envs or resolved.pop("n_envs", 1))
+    resolved.pop("n_envs", None)
+    env_kwargs = {**resolved.pop("env_kwargs", {}), **args.env_kwargs}
+    eval_env_kwargs = resolved.pop("eval_env_kwargs", {})
+    resolved.setdefault("policy", "MultiInputPolicy")
+    curriculum = _curriculum_for(args, env_kwargs, eval_env_kwargs)
+    get_device(args.device)  # fails early on an unknown device string
+    name = curriculum.stages[0].env if args.env else Path(args.curriculum or DEFAULT_CURRICULUM).stem
+    run_dir = next_run_dir(args.log_folder, args.algo, name)
+
+    trainer = Trainer(args, run_dir, algo_class, resolved, curriculum, n_envs, n_timesteps)
+    # A fresh folder of our own: if building the envs or the model fails, remove it again.
+    run_dir.mkdir(parents=True, exist_ok=False)
+    try:
+        trainer._open_envs()
+        assert trainer.env is not None
+        trainer.model = trainer.new_model(trainer.env)
+    except Exception:
+        trainer.close()
+        shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    config = {
+        "algo": args.algo,
+        "env": args.env,
+        "curriculum": plain(curriculum.to_dict()),
+        "conf_file": conf_file,
+        "hyperparams": plain(hyperparams),
+        "n_timesteps": n_timesteps,
+        "n_envs": n_envs,
+        "seed": args.seed,
+        "device": args.device,
+        "env_kwargs": plain(env_kwargs),
+        "eval_env_kwargs": plain(eval_env_kwargs),
+        "save_freq": args.save_freq,
+        "keep_checkpoints": args.keep_checkpoints,
+    }
+    with open(run_dir / "config.yml", "w") as file:
+        yaml.safe_dump(config, file, sort_keys=False)
+    trainer.set_logger()
+    return trainer
+
+
+def resume(args: TrainArgs) -> Trainer:
+    """Reopen a run folder at its latest complete checkpoint."""
+    run_dir = Path(args.resume or "")
+    if not run_dir.is_dir():
+        raise ConfigError(f"resume folder not found: {run_dir}")
+    config_path = run_dir / "config.yml"
+    if not config_path.is_file():
+        raise ConfigError(f"{run_dir} is not a run folder (no config.yml)")
+    try:
+        with open(config_path) as file:
+            config = yaml.safe_load(file)
+        curriculum = Curriculum.from_dict({"stages": config["curriculum"]["stages"]}, str(config_path))
+    except (yaml.YAMLError, KeyError, TypeError) as error:
+        raise ConfigError(f"{config_path} is corrupt: {error}") from error
+    for key in ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer"):
+        setattr(curriculum, key, config["curriculum"][key])
+    for stage, raw in zip(curriculum.stages, config["curriculum"]["stages"]):
+        stage.env_kwargs, stage.eval_env_kwargs = raw["env_kwargs"], raw["eval_env_kwargs"]
+    if args.env and args.env != config.get("env"):
+        raise ConfigError(f"{run_dir} was trained on {config.get('env') or 'a curriculum'}, not {args.env}")
+    if args.algo and args.algo != config["algo"]:
+        raise ConfigError(f"{run_dir} was trained with {config['algo']}, not {args.algo}")
+    algo_class = algorithms()[config["algo"]]
+    path = ckpt.latest_checkpoint(run_dir)
+    if path is None:
+        raise ckpt.CheckpointError(f"no complete checkpoint in {run_dir / 'checkpoints'}")
+    state = ckpt.read_state(path)
+    if args.eval_freq is not None:
+        curriculum.eval_freq = args.eval_freq
+    if args.eval_episodes is not None:
+        curriculum.eval_episodes = args.eval_episodes
+    resolved = resolve(config["hyperparams"], algo_class)
+    for key in ("n_timesteps", "n_envs", "env_kwargs", "eval_env_kwargs"):
+        resolved.pop(key, None)
+    resolved.setdefault("policy", "MultiInputPolicy")
+    trainer_args = dataclasses.replace(
+        args,
+        algo=config["algo"],
+        seed=config["seed"],
+        save_freq=config["save_freq"],
+        keep_checkpoints=config["keep_checkpoints"],
+    )
+    manifest = ckpt.read_manifest(path, verify=False)
+    total = state["total_timesteps"] if args.n_timesteps is None else manifest["num_timesteps"] + args.n_timesteps
+    trainer = Trainer(trainer_args, run_dir, algo_class, resolved, curriculum, config["n_envs"], total, state)
+    env = trainer.make_train_env(manifest["num_timesteps"])
+    try:
+        model: Any = algo_class.load(path / ckpt.MODEL_FILE, env=env, device=args.device)
+    except ValueError as error:
+        env.close()
+        raise ckpt.CheckpointError(f"checkpoint {path} does not fit stage {trainer.stage}'s env: {error}") from error
+    if (path / ckpt.BUFFER_FILE).is_file():
+        model.load_replay_buffer(path / ckpt.BUFFER_FILE)
+    trainer.model = model
+    trainer.env = env
+    trainer.eval_env = trainer.make_eval_env()
+    trainer.set_logger()
+    trainer._log(f"resumed {run_dir} at step {model.num_timesteps} (stage {trainer.stage}), budget {total}")
+    return trainer
+
+
+def train(args: TrainArgs) -> Path:
+    """Run (or resume) a training run; returns its folder."""
+    trainer = resume(args) if args.resume else start(args)
+    return trainer.run()

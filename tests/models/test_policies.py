@@ -1,0 +1,279 @@
+"""GraphSACPolicy: invariances, initialisation, gradients, SAC + HER integration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import SAC, HerReplayBuffer
+from stable_baselines3.common.utils import ConstantSchedule
+
+import sb3_blocks  # noqa: F401  (registers the environments)
+from sb3_blocks.envs import FetchBlockConstructionEnv
+from sb3_blocks.models import GraphContinuousCritic, GraphFeaturesExtractor, GraphSAC, GraphSACPolicy
+
+torch.set_num_threads(1)
+
+TINY = dict(
+    net_arch=[16],
+    features_extractor_kwargs=dict(embed_dim=16, n_rounds=2, heads=4),
+)
+HER_KWARGS = dict(n_sampled_goal=4, goal_selection_strategy="future")
+
+
+def _policy(env, **kwargs) -> GraphSACPolicy:
+    return GraphSACPolicy(env.observation_space, env.action_space, ConstantSchedule(3e-4), **kwargs)
+
+
+def _observations(env, n: int = 4, seed: int = 0):
+    """A batch of real observations: resets followed by a few random steps (non-zero velocities)."""
+    rng = np.random.default_rng(seed)
+    batch = []
+    for k in range(n):
+        obs, _ = env.reset(seed=seed + k)
+        for _ in range(3):
+            obs, *_ = env.step(rng.uniform(-1, 1, 4))
+        batch.append(obs)
+    return {key: torch.as_tensor(np.stack([o[key] for o in batch]), dtype=torch.float32) for key in batch[0]}
+
+
+def _unpad(padded, n_blocks: int):
+    """The unpadded observation of the same state as a padded one."""
+    return {
+        "observation": padded["observation"][:, : 10 + 15 * n_blocks],
+        "achieved_goal": torch.cat([padded["achieved_goal"][:, : 3 * n_blocks], padded["achieved_goal"][:, -3:]], 1),
+        "desired_goal": torch.cat([padded["desired_goal"][:, : 3 * n_blocks], padded["desired_goal"][:, -3:]], 1),
+    }
+
+
+def _permute_blocks(obs, idx: torch.Tensor):
+    """The same states with the blocks (and their goals) listed in the order ``idx``."""
+    b, n = obs["observation"].shape[0], len(idx)
+    blocks = obs["observation"][:, 10:].reshape(b, n, 15)[:, idx].reshape(b, 15 * n)
+    out = {"observation": torch.cat([obs["observation"][:, :10], blocks], 1)}
+    for key in ("achieved_goal", "desired_goal"):
+        goals = obs[key][:, : 3 * n].reshape(b, n, 3)[:, idx].reshape(b, 3 * n)
+        out[key] = torch.cat([goals, obs[key][:, 3 * n :]], 1)
+    return out
+
+
+def _outputs(policy: GraphSACPolicy, obs, actions):
+    with torch.no_grad():
+        return policy.actor(obs, deterministic=True), policy.critic(obs, actions)
+
+
+@pytest.fixture(scope="module")
+def three_blocks():
+    env = FetchBlockConstructionEnv(n_blocks=3, reward_type="Incremental", case="Singletower", stack_only=True)
+    return env, _observations(env)
+
+
+# ---------------------------------------------------------------------------- structure
+def test_structure_and_defaults(three_blocks):
+    env, obs = three_blocks
+    policy = _policy(env)
+    assert isinstance(policy.actor.features_extractor, GraphFeaturesExtractor)
+    assert [m.out_features for m in policy.actor.latent_pi if isinstance(m, torch.nn.Linear)] == [64, 64, 64]
+    assert isinstance(policy.critic, GraphContinuousCritic) and isinstance(policy.critic_target, GraphContinuousCritic)
+    assert policy.critic.n_critics == 2 and policy.critic.graph.node_dim == 28 + 4
+    assert policy.critic.q_net.gnn.embed.in_features == 32
+    # Target critics as SB3 makes them: a copy, in eval mode, not optimised.
+    for p, q in zip(policy.critic.parameters(), policy.critic_target.parameters()):
+        assert torch.equal(p, q) and p is not q
+    assert not policy.critic_target.training
+    policy.set_training_mode(True)
+    assert policy.critic.training and not policy.critic_target.training
+    optimised = {id(p) for group in policy.critic.optimizer.param_groups for p in group["params"]}
+    assert optimised == {id(p) for p in policy.critic.parameters()}
+    actions = policy.actor(obs)
+    assert actions.shape == (4, 4) and actions.dtype == torch.float32 and torch.all(actions.abs() <= 1)
+    q1, q2 = policy.critic(obs, actions)
+    assert q1.shape == q2.shape == (4, 1)
+    assert torch.equal(policy.critic.q1_forward(obs, actions), q1)
+
+
+def test_initial_policy_has_zero_mean_and_unit_variance(three_blocks):
+    env, obs = three_blocks
+    torch.manual_seed(0)
+    mean, log_std, _ = _policy(env).actor.get_action_dist_params(obs)
+    assert mean.abs().max() < 0.05
+    assert log_std.abs().max() < 0.05
+
+
+def test_critics_are_independent_networks(three_blocks):
+    env, obs = three_blocks
+    policy = _policy(env, **TINY)
+    actions = torch.rand(4, 4) * 2 - 1
+    q1, q2 = policy.critic(obs, actions)
+    assert not torch.allclose(q1, q2)
+    with torch.no_grad():  # perturb only the second critic's weights
+        for param in policy.critic.parameters():
+            param[1].add_(0.1)
+    r1, r2 = policy.critic(obs, actions)
+    assert torch.equal(r1, q1) and not torch.allclose(r2, q2)
+
+
+def test_unfused_critics(three_blocks):
+    env, obs = three_blocks
+    policy = _policy(env, fuse_critics=False, **TINY)
+    assert len(policy.critic.q_networks) == 2 and hasattr(policy.critic, "qf1")
+    assert all(q.shape == (4, 1) for q in policy.critic(obs, torch.zeros(4, 4)))
+
+
+def test_share_features_extractor_is_refused(three_blocks):
+    env, _ = three_blocks
+    with pytest.raises(ValueError, match="share_features_extractor=False"):
+        _policy(env, share_features_extractor=True)
+    with pytest.raises(ValueError, match="unknown critic_graph_kwargs"):
+        _policy(env, critic_graph_kwargs=dict(depth=3))
+
+
+# ---------------------------------------------------------------------------- invariances
+def test_permuting_blocks_changes_nothing(three_blocks):
+    env, obs = three_blocks
+    torch.manual_seed(1)
+    policy = _policy(env)  # the full-size network
+    actions = torch.rand(4, 4) * 2 - 1
+    ref_action, (ref_q1, ref_q2) = _outputs(policy, obs, actions)
+    for perm in ([1, 2, 0], [2, 1, 0], [0, 2, 1]):
+        idx = torch.tensor(perm)
+        shuffled = _permute_blocks(obs, idx)
+        assert not torch.equal(shuffled["observation"], obs["observation"])
+        action, (q1, q2) = _outputs(policy, shuffled, actions)
+        torch.testing.assert_close(action, ref_action, rtol=0, atol=1e-5)
+        torch.testing.assert_close(q1, ref_q1, rtol=0, atol=1e-5)
+        torch.testing.assert_close(q2, ref_q2, rtol=0, atol=1e-5)
+
+
+def test_policy_for_two_blocks_loads_into_four_blocks():
+    small_env, big_env = FetchBlockConstructionEnv(n_blocks=2), FetchBlockConstructionEnv(n_blocks=4)
+    small, big = _policy(small_env, **TINY), _policy(big_env, **TINY)
+    big.load_state_dict(small.state_dict(), strict=True)
+    obs = _observations(big_env, n=2)
+    action, (q1, q2) = _outputs(big, obs, torch.zeros(2, 4))
+    assert action.shape == (2, 4) and q1.shape == q2.shape == (2, 1)
+    assert torch.isfinite(action).all() and torch.isfinite(q1).all()
+
+
+def test_padded_and_unpadded_observations_give_the_same_outputs():
+    padded_env, plain_env = FetchBlockConstructionEnv(n_blocks=2, max_blocks=4), FetchBlockConstructionEnv(n_blocks=2)
+    torch.manual_seed(2)
+    padded_policy = _policy(padded_env)
+    plain_policy = _policy(plain_env)
+    plain_policy.load_state_dict(padded_policy.state_dict(), strict=True)
+    padded = _observations(padded_env)
+    actions = torch.rand(4, 4) * 2 - 1
+    a_padded, q_padded = _outputs(padded_policy, padded, actions)
+    a_plain, q_plain = _outputs(plain_policy, _unpad(padded, 2), actions)
+    torch.testing.assert_close(a_padded, a_plain, rtol=0, atol=1e-5)
+    for q_a, q_b in zip(q_padded, q_plain):
+        torch.testing.assert_close(q_a, q_b, rtol=0, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------- gradients
+def test_every_parameter_gets_a_gradient(three_blocks):
+    env, obs = three_blocks
+    policy = _policy(env)
+    # Critic loss (as SAC.train): every critic parameter.
+    actions = torch.rand(4, 4) * 2 - 1
+    critic_loss = sum(((q - torch.randn(4, 1)) ** 2).mean() for q in policy.critic(obs, actions))
+    critic_loss.backward()
+    for name, param in policy.critic.named_parameters():
+        assert param.grad is not None and param.grad.abs().sum() > 0, f"critic parameter {name} got no gradient"
+    # Actor loss (as SAC.train): every actor parameter.
+    actions_pi, log_prob = policy.actor.action_log_prob(obs)
+    q_pi = torch.cat(policy.critic(obs, actions_pi), dim=1).min(dim=1, keepdim=True).values
+    (0.1 * log_prob.reshape(-1, 1) - q_pi).mean().backward()
+    for name, param in policy.actor.named_parameters():
+        assert param.grad is not None and param.grad.abs().sum() > 0, f"actor parameter {name} got no gradient"
+
+
+# ---------------------------------------------------------------------------- SB3 integration
+def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
+    env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
+    return cls(
+        policy,
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=HER_KWARGS,
+        learning_starts=50 * n_blocks + 10,
+        batch_size=32,
+        buffer_size=1000,
+        policy_kwargs=TINY,
+        seed=0,
+        device="cpu",
+        **kwargs,
+    )
+
+
+def test_short_learn_with_her():
+    model = _her_model()
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(150)
+    assert model._n_updates > 0
+    changed = [not torch.equal(b, p) for b, p in zip(before, model.policy.parameters())]
+    assert all(changed[: len(list(model.policy.actor.parameters()))])  # every actor parameter moved
+    # Target critics follow the critics by Polyak averaging, they are not equal to them.
+    assert any(not torch.equal(p, q) for p, q in zip(model.critic.parameters(), model.critic_target.parameters()))
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path):
+    model = _her_model()
+    model.learn(120)
+    path = tmp_path / "graph_sac.zip"
+    model.save(path)
+    loaded = SAC.load(path, env=model.get_env(), device="cpu")
+    assert type(loaded.policy) is GraphSACPolicy
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items()):
+        assert torch.equal(a, b), name
+    env = FetchBlockConstructionEnv(n_blocks=2)
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        expected, _ = model.predict(obs, deterministic=True)
+        actual, _ = loaded.predict(obs, deterministic=True)
+        assert np.array_equal(expected, actual)
+
+
+def test_short_name_without_touching_sb3_aliases():
+    assert "GraphPolicy" not in SAC.policy_aliases
+    model = _her_model(cls=GraphSAC, policy="GraphPolicy")
+    assert type(model.policy) is GraphSACPolicy
+    with pytest.raises(ValueError, match="GraphPolicy"):
+        _her_model(policy="GraphPolicy")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda():
+    env = TimeLimit(FetchBlockConstructionEnv(n_blocks=2), 100)
+    model = SAC(
+        GraphSACPolicy,
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=HER_KWARGS,
+        learning_starts=110,
+        batch_size=32,
+        buffer_size=1000,
+        policy_kwargs=TINY,
+        seed=0,
+        device="cuda",
+    )
+    assert all(p.device.type == "cuda" and p.dtype == torch.float32 for p in model.policy.parameters())
+    model.learn(130)
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (4,)
+
+
+@pytest.mark.expensive
+def test_compiled_networks_match_eager(three_blocks):
+    env, obs = three_blocks
+    torch.manual_seed(3)
+    eager = _policy(env, **TINY)
+    compiled = _policy(env, compile_networks=True, **TINY)
+    compiled.load_state_dict(eager.state_dict(), strict=True)
+    actions = torch.rand(4, 4) * 2 - 1
+    (a_e, q_e), (a_c, q_c) = _outputs(eager, obs, actions), _outputs(compiled, obs, actions)
+    torch.testing.assert_close(a_c, a_e, rtol=1e-5, atol=1e-5)
+    for x, y in zip(q_c, q_e):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)

@@ -1,0 +1,38 @@
+"""Tiny configurations shared by the training tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Dict, List
+
+import yaml
+
+ENV1 = "FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
+ENV2 = "FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
+
+TINY: Dict[str, Any] = {
+    "n_timesteps": 400,
+    "policy": "MultiInputPolicy",
+    "learning_starts": 120,
+    "batch_size": 16,
+    "buffer_size": 3000,
+    "replay_buffer_class": "HerReplayBuffer",
+    "replay_buffer_kwargs": "dict(n_sampled_goal=2, goal_selection_strategy='future')",
+    "policy_kwargs": "dict(net_arch=[16])",
+}
+
+
+def write_conf(folder: Path, **overrides: Any) -> Path:
+    path = folder / "tiny.yml"
+    path.write_text(yaml.safe_dump({"default": {**TINY, **overrides}}))
+    return path
+
+
+def write_curriculum(folder: Path, stages: List[Dict[str, Any]], **options: Any) -> Path:
+    path = folder / "curriculum.yml"
+    path.write_text(yaml.safe_dump({"stages": stages, **options}))
+    return path
+
+
+def cli_args(tmp_path: Path, *extra: str) -> List[str]:
+    return ["-f", str(tmp_path / "logs"), "-conf", str(write_conf(tmp_path)), "--verbose", "0", *extra]

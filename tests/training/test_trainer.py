@@ -1,0 +1,338 @@
+"""The training loop: CLI output, curriculum advance, resume, SIGKILL, bad input."""
+
+import csv
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from stable_baselines3 import SAC
+
+from sb3_blocks.train import main
+from sb3_blocks.training import checkpoint as ckpt
+from sb3_blocks.training.trainer import TrainArgs, Trainer, start
+from tests.envs.helpers import make
+from tests.training.helpers import ENV1, ENV2, cli_args, write_conf, write_curriculum
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def only_run(tmp_path):
+    runs = sorted((tmp_path / "logs" / "sac").iterdir())
+    assert len(runs) == 1, runs
+    return runs[0]
+
+
+def test_cli_smoke_writes_a_reloadable_model_monitor_and_config(tmp_path):
+    code = main(
+        cli_args(
+            tmp_path,
+            "--env",
+            ENV1,
+            "-n",
+            "300",
+            "--eval-freq",
+            "150",
+            "--eval-episodes",
+            "2",
+            "-params",
+            "gamma:0.9",
+            "--env-kwargs",
+            "p_start_in_gripper:0.5",
+        )
+    )
+    assert code == 0
+    run = only_run(tmp_path)
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["hyperparams"]["gamma"] == 0.9 and config["hyperparams"]["batch_size"] == 16
+    assert config["n_timesteps"] == 300
+    assert config["curriculum"]["stages"][0]["env_kwargs"] == {"p_start_in_gripper": 0.5}
+    model = SAC.load(run / "model.zip", env=make(1, reward_type="Incremental"))
+    assert model.num_timesteps == 300
+    obs, _ = make(1, reward_type="Incremental").reset(seed=0)
+    assert model.predict(obs, deterministic=True)[0].shape == (4,)
+    monitor_file = next((run / "monitor").iterdir()) / "0.monitor.csv"
+    lines = monitor_file.read_text().splitlines()
+    assert lines[0].startswith("#")
+    episodes = list(csv.DictReader(lines[1:]))
+    assert len(episodes) == 6 and {e["l"] for e in episodes} == {"50"}
+    assert {e["is_success"] for e in episodes} <= {"0.0", "1.0"}
+    assert (run / "best_model.zip").is_file()
+    history = yaml.safe_load((run / "stage_history.json").read_text())
+    assert [e["step"] for e in history[0]["evaluations"]] == [150, 300]
+    progress = (run / "logs" / "progress.csv").read_text().splitlines()[0]
+    for column in ("eval/success_rate", "curriculum/stage", "train/ent_coef", "train/critic_loss"):
+        assert column in progress
+    assert any(p.name.startswith("events.out.tfevents") for p in (run / "logs").iterdir())
+    assert ckpt.latest_checkpoint(run).name == "step_000000000300"
+
+
+def test_help_documents_every_flag(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    for flag in (
+        "--algo",
+        "--env",
+        "--n-timesteps",
+        "--log-folder",
+        "--seed",
+        "--device",
+        "--conf-file",
+        "--hyperparams",
+        "--env-kwargs",
+        "--n-envs",
+        "--eval-freq",
+        "--eval-episodes",
+        "--save-freq",
+        "--tensorboard-log",
+        "--progress",
+        "--curriculum",
+        "--resume",
+        "--save-video",
+    ):
+        assert flag in text, flag
+
+
+def snapshot(model):
+    return {
+        "alpha": model.log_ent_coef.detach().clone(),
+        "ent_opt": model.ent_coef_optimizer.state_dict(),
+        "actor_opt": model.actor.optimizer.state_dict(),
+        "critic_opt": model.critic.optimizer.state_dict(),
+        "policy": {k: v.clone() for k, v in model.policy.state_dict().items()},
+    }
+
+
+def assert_same(a, b):
+    torch.testing.assert_close(a["alpha"], b["alpha"], rtol=0, atol=0)
+    for name in ("ent_opt", "actor_opt", "critic_opt"):
+        assert a[name]["state"].keys() == b[name]["state"].keys()
+        for key, state in a[name]["state"].items():
+            for field, value in state.items():
+                torch.testing.assert_close(value, b[name]["state"][key][field], rtol=0, atol=0)
+    for key, value in a["policy"].items():
+        torch.testing.assert_close(value, b["policy"][key], rtol=0, atol=0)
+
+
+def test_two_stage_curriculum_advances_once_and_carries_the_state(tmp_path, monkeypatch):
+    # The first stage's evaluation env counts anything within 1 m as placed: the threshold is met.
+    stages = [
+        {"name": "easy", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
+        {"name": "two", "env": ENV2},
+    ]
+    curriculum = write_curriculum(
+        tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150, env_kwargs={"max_blocks": 2}
+    )
+    trainer = start(
+        TrainArgs(
+            env=None,
+            curriculum=str(curriculum),
+            n_timesteps=450,
+            conf_file=str(write_conf(tmp_path)),
+            log_folder=str(tmp_path / "logs"),
+            verbose=0,
+            save_freq=0,
+        )
+    )
+    snapshots = {}
+    original = Trainer._advance
+
+    def advance(self):
+        snapshots["before"] = snapshot(self.model)
+        size = self.model.replay_buffer.size()
+        result = original(self)
+        snapshots["after"] = snapshot(self.model)
+        snapshots["buffer"] = (size, self.model.replay_buffer.size())
+        return result
+
+    monkeypatch.setattr(Trainer, "_advance", advance)
+    run = trainer.run()
+    history = yaml.safe_load((run / "stage_history.json").read_text())
+    assert [h["name"] for h in history] == ["easy", "two"]
+    assert history[0]["completed_at_step"] == 150 and history[0]["success_rate"] == 1.0
+    assert history[1]["started_at_step"] == 150 and history[1]["completed_at_step"] is None
+    assert_same(snapshots["before"], snapshots["after"])
+    # Padded stages share a space: the buffer carried over (SB3 stops learn() before storing
+    # the transition of the step whose callback ended the stage, hence 149).
+    assert snapshots["buffer"][0] == snapshots["buffer"][1] == 149
+    assert trainer.model.num_timesteps == 450 and trainer.stage == 1
+    assert trainer.model.env.get_attr("n_blocks")[0] == 2
+    # The checkpoint written at the advance resumes in the second stage.
+    states = [ckpt.read_state(p)["stage"] for p in ckpt.list_checkpoints(run)]
+    assert states[-1] == 1
+
+
+def test_resume_continues_num_timesteps_alpha_and_buffer(tmp_path):
+    assert main(cli_args(tmp_path, "--env", ENV1, "-n", "300", "--eval-freq", "1000")) == 0
+    run = only_run(tmp_path)
+    saved = SAC.load(ckpt.latest_checkpoint(run) / "model.zip", env=make(1, reward_type="Incremental"))
+    trainer_args = TrainArgs(resume=str(run), n_timesteps=None, verbose=0)
+    from sb3_blocks.training.trainer import resume
+
+    trainer = resume(trainer_args)
+    assert trainer.model.num_timesteps == 300 and trainer.total_timesteps == 300  # the original budget
+    torch.testing.assert_close(trainer.model.log_ent_coef, saved.log_ent_coef, rtol=0, atol=0)
+    assert trainer.model.replay_buffer.size() == 300
+    trainer.close()
+    assert main(["--resume", str(run), "-n", "150", "--verbose", "0"]) == 0  # 150 more
+    assert SAC.load(run / "model.zip", env=make(1, reward_type="Incremental")).num_timesteps == 450
+    assert ckpt.latest_checkpoint(run).name == "step_000000000450"
+
+
+def test_sigkill_mid_run_then_resume(tmp_path):
+    conf = write_conf(tmp_path, n_timesteps=2000)
+    cmd = [
+        sys.executable,
+        "-m",
+        "sb3_blocks.train",
+        "--env",
+        ENV1,
+        "-conf",
+        str(conf),
+        "-f",
+        str(tmp_path / "logs"),
+        "--save-freq",
+        "200",
+        "--eval-freq",
+        "100000",
+        "--verbose",
+        "0",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    run = None
+    while time.time() < deadline:
+        runs = list((tmp_path / "logs" / "sac").glob("*_1"))
+        if runs and ckpt.latest_checkpoint(runs[0]) is not None:
+            run = runs[0]
+            break
+        assert process.poll() is None, process.stderr.read().decode()
+        time.sleep(0.2)
+    assert run is not None, "no checkpoint within the deadline"
+    time.sleep(1.0)  # kill at some arbitrary point after the first checkpoint, maybe mid-write
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    latest = ckpt.latest_checkpoint(run)
+    step = ckpt.read_manifest(latest)["num_timesteps"]
+    assert 200 <= step < 2000
+    result = subprocess.run(
+        [sys.executable, "-m", "sb3_blocks.train", "--resume", str(run)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr
+    assert f"at step {step}" in result.stdout
+    assert SAC.load(run / "model.zip", env=make(1, reward_type="Incremental")).num_timesteps == 2000
+
+
+def digest(folder: Path):
+    return {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "FetchBlockConstruction_3Blocks"], "unknown env id"),
+        (["--env", "NoSuchEnv-v0"], "unknown env id 'NoSuchEnv-v0'"),
+        (["--env", ENV1, "-conf", "missing.yml"], "hyperparameter file not found: missing.yml"),
+        (["--env", ENV1, "-params", "lerning_rate:1e-3"], "did you mean 'learning_rate'"),
+        (["--env", ENV1, "--algo", "ppo2"], "unknown algo 'ppo2'"),
+        (["--curriculum", "missing.yml"], "curriculum file not found"),
+        (["--resume", "no/such/run"], "resume folder not found"),
+        (["--env", ENV1, "--curriculum", "x.yml"], "either --env or --curriculum"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    conf = write_conf(tmp_path)
+    if "-conf" not in argv:
+        argv = ["-conf", str(conf), *argv]
+    assert main(["-f", str(tmp_path / "logs"), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
+    assert not (tmp_path / "logs").exists()  # nothing was created
+
+
+def test_malformed_config_file(tmp_path, capsys):
+    bad = tmp_path / "bad.yml"
+    bad.write_text("default: {batch_size: [\n")
+    assert main(["-conf", str(bad), "--env", ENV1, "-f", str(tmp_path / "logs")]) == 2
+    assert "malformed YAML" in capsys.readouterr().err
+
+
+def test_bad_resume_folders_leave_the_run_untouched(tmp_path, capsys):
+    assert main(cli_args(tmp_path, "--env", ENV1, "-n", "200", "--eval-freq", "1000")) == 0
+    run = only_run(tmp_path)
+    before = digest(run)
+    # Built for another env.
+    assert main(["--resume", str(run), "--env", ENV2]) == 2
+    assert f"was trained on {ENV1}, not {ENV2}" in capsys.readouterr().err
+    # Corrupt checkpoint: no complete checkpoint left.
+    latest = ckpt.latest_checkpoint(run)
+    model_zip = latest / "model.zip"
+    data = model_zip.read_bytes()
+    model_zip.write_bytes(data[:-10])
+    assert main(["--resume", str(run)]) == 2
+    assert "no complete checkpoint" in capsys.readouterr().err
+    model_zip.write_bytes(data)
+    assert digest(run) == before
+    # Not a run folder.
+    assert main(["--resume", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+
+
+GRAPH_TINY = "dict(net_arch=[16], features_extractor_kwargs=dict(embed_dim=16, heads=2, n_rounds=1))"
+
+
+def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_path, monkeypatch):
+    """Unpadded stages with 1 then 2 blocks: the observation space changes, so the trainer
+    builds a model for 2 blocks and moves weights, target critics, optimizers and alpha."""
+    stages = [
+        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
+        {"name": "two", "env": ENV2},
+    ]
+    curriculum = write_curriculum(tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150)
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)
+    trainer = start(
+        TrainArgs(
+            curriculum=str(curriculum),
+            n_timesteps=400,
+            conf_file=str(conf),
+            log_folder=str(tmp_path / "logs"),
+            verbose=0,
+            save_freq=0,
+        )
+    )
+    seen = {}
+    original = Trainer._advance
+
+    def advance(self):
+        seen["before"], seen["model"] = snapshot(self.model), self.model
+        result = original(self)
+        seen["after"], seen["buffer"] = snapshot(self.model), self.model.replay_buffer.size()
+        seen["learning_starts"] = self.model.learning_starts
+        return result
+
+    monkeypatch.setattr(Trainer, "_advance", advance)
+    run = trainer.run()
+    assert seen["model"] is not trainer.model  # a new model for the new observation space
+    assert_same(seen["before"], seen["after"])
+    assert seen["buffer"] == 0 and seen["learning_starts"] == 150 + 120
+    assert trainer.model.observation_space["observation"].shape == (40,)
+    assert trainer.model.num_timesteps == 400
+    resumed = SAC.load(ckpt.latest_checkpoint(run) / "model.zip", env=make(2, reward_type="Incremental"))
+    obs, _ = make(2, reward_type="Incremental").reset(seed=1)
+    np.testing.assert_allclose(
+        resumed.predict(obs, deterministic=True)[0], trainer.model.predict(obs, deterministic=True)[0], atol=1e-6
+    )
