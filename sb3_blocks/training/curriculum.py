@@ -199,7 +199,8 @@ class CurriculumCallback(BaseCallback):
             self.logger.record("eval/mean_ep_length", result["mean_ep_length"])
             self.logger.record("curriculum/stage", self.trainer.stage)
             self.logger.dump(self.num_timesteps)
-            self.trainer.on_evaluation(result)
+            if not self.trainer.on_evaluation(result):
+                return False  # a hook ended the run
             if curriculum.threshold is not None and result["success_rate"] >= curriculum.threshold:
                 self.advance = True
                 return False

@@ -21,7 +21,7 @@ import re
 import shutil
 import warnings
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Type
+from typing import Any, Callable, Dict, List, Optional, Type
 
 import gymnasium as gym
 import yaml
@@ -167,6 +167,10 @@ class Trainer:
         self.last_eval_step: int = state.get("last_eval_step", 0)
         self.best: Optional[List[float]] = state.get("best")
         self.model: Any = None
+        #: Called after every evaluation with (trainer, result); a hook that returns False
+        #: ends the run (e.g. an Optuna pruner).  See :attr:`stopped_by_hook`.
+        self.evaluation_hooks: List[Callable[["Trainer", Dict[str, float]], Optional[bool]]] = []
+        self.stopped_by_hook = False
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None
         self.eval_env: Optional[VecEnv] = None
@@ -262,8 +266,8 @@ class Trainer:
             )
             self._write_history()
 
-    def on_evaluation(self, result: Dict[str, float]) -> None:
-        """Record an evaluation; keep the best model."""
+    def on_evaluation(self, result: Dict[str, float]) -> bool:
+        """Record an evaluation, keep the best model, run the hooks; False stops the run."""
         step = int(self.model.num_timesteps)
         self.last_eval_step = step
         entry = self.history[self.stage]
@@ -280,6 +284,11 @@ class Trainer:
             f"step {step}: stage {self.stage} ({self.current.name}) success {result['success_rate']:.2f} "
             f"return {result['mean_reward']:.1f}"
         )
+        for hook in self.evaluation_hooks:
+            if hook(self, result) is False:
+                self.stopped_by_hook = True
+                return False
+        return True
 
     def _log(self, message: str) -> None:
         if self.args.verbose >= 1:
