@@ -11,10 +11,10 @@
 # * batch 256 instead of 2048 and gamma 0.95 / tau 0.05 (rl-zoo3's Fetch values) instead of
 #   0.99 / SB3's 0.005: on one CPU process a gradient step per env step at batch 2048 is
 #   too slow, and the short first stages (50 steps per episode) learn faster with them.
-# * graph width: 4 heads of 16 (64 per round, concatenated) instead of Table 2's 4 heads of
-#   64 (256 per round): a quarter of the width and ~1/10 of the multiply-adds, the
-#   difference between ~2 h and ~8 h for the first stage on this CPU (BENCHMARKS.md).
-#   sac_gpu.yml keeps Table 2's widths (the GraphSACPolicy defaults).
+# * the graph network is GraphSACPolicy's default (Table 2: embedding 64, 3 rounds, 4 heads
+#   concatenated to 64 channels, LayerNorm, attention pooling, decoder [64, 64, 64]).  A
+#   first-stage run with a 16-channel network (4 x 4) learned nothing in 70k steps
+#   (BENCHMARKS.md), so the CPU entry keeps the full width.
 # * fused Adam (optimizer_kwargs fused=True): one kernel per step instead of one per tensor.
 # * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
 #   block in the gripper in 30% of the training episodes (evaluation episodes: none).
@@ -33,6 +33,6 @@ default: &default
   target_entropy: auto
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(n_sampled_goal=4, goal_selection_strategy='future')"
-  policy_kwargs: "dict(net_arch=[64, 64, 64], features_extractor_kwargs=dict(embed_dim=16, heads=4), optimizer_kwargs=dict(fused=True))"
+  policy_kwargs: "dict(net_arch=[64, 64, 64], optimizer_kwargs=dict(fused=True))"
   env_kwargs:
     p_start_in_gripper: 0.3

@@ -268,17 +268,28 @@ def gatv2_attention(
     return _GATv2Attention.apply(x_l, x_r, att, mask, float(negative_slope))
 
 
-def _gatv2_attention_autograd(
-    x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor], negative_slope: float
+def gatv2_attention_weights(
+    x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor] = None, negative_slope: float = 0.2
 ) -> Tensor:
-    """:func:`gatv2_attention` in plain differentiable ops (what ``torch.compile`` fuses)."""
+    r"""The attention coefficients :math:`\alpha_{ij}` of :func:`gatv2_attention`,
+    ``(K, B, N_i, N_j, H)``: row ``i`` is how target ``i`` weighs each source ``j``
+    (zero for padded sources; each row sums to 1)."""
     k, batch, n, hc = x_l.shape
     heads, channels = att.shape[1], att.shape[2]
     pair = F.leaky_relu(x_r.unsqueeze(3) + x_l.unsqueeze(2), negative_slope)
     score = (pair.view(k, batch, n, n, heads, channels) * att.view(k, 1, 1, 1, heads, channels)).sum(-1)
     if mask is not None:
         score = score.masked_fill(~mask[None, :, None, :, None], MASK_FILL)
-    alpha = torch.softmax(score, dim=3)
+    return torch.softmax(score, dim=3)
+
+
+def _gatv2_attention_autograd(
+    x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor], negative_slope: float
+) -> Tensor:
+    """:func:`gatv2_attention` in plain differentiable ops (what ``torch.compile`` fuses)."""
+    k, batch, n, hc = x_l.shape
+    heads, channels = att.shape[1], att.shape[2]
+    alpha = gatv2_attention_weights(x_l, x_r, att, mask, negative_slope)
     msg = alpha.unsqueeze(-1) * x_l.reshape(k, batch, 1, n, heads, channels)
     return msg.sum(dim=3).reshape(k, batch, n, hc)
 
@@ -342,6 +353,10 @@ class DenseGATv2Conv(nn.Module):
         self.lin = EnsembleLinear(in_channels, hc if share_weights else 2 * hc, n_ensemble)
         self.att = nn.Parameter(torch.empty(n_ensemble, heads, out_channels))
         self.bias = nn.Parameter(torch.empty(n_ensemble, hc if concat else out_channels)) if bias else None
+        #: Set True to keep the attention weights of the next forward passes in :attr:`attention`
+        #: (``(K, B, N_i, N_j, H)``, detached; for inspection, e.g. attention maps).
+        self.capture_attention = False
+        self.attention: Optional[Tensor] = None
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -366,6 +381,9 @@ class DenseGATv2Conv(nn.Module):
         else:
             x_l, x_r = z.split(hc, dim=-1)
         out = gatv2_attention(x_l, x_r, self.att, mask, self.negative_slope)  # (K, B, N, HC)
+        if self.capture_attention:
+            with torch.no_grad():
+                self.attention = gatv2_attention_weights(x_l, x_r, self.att, mask, self.negative_slope)
         if not self.concat:
             out = out.view(k, batch, n, h, c).mean(dim=3)
         if self.bias is not None:

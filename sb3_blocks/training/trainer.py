@@ -169,7 +169,7 @@ class Trainer:
         self.model: Any = None
         #: Called after every evaluation with (trainer, result); a hook that returns False
         #: ends the run (e.g. an Optuna pruner).  See :attr:`stopped_by_hook`.
-        self.evaluation_hooks: List[Callable[["Trainer", Dict[str, float]], Optional[bool]]] = []
+        self.evaluation_hooks: List[Callable[[Trainer, Dict[str, float]], Optional[bool]]] = []
         self.stopped_by_hook = False
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None

@@ -1,0 +1,99 @@
+"""Evaluate a model: ``python -m sb3_blocks.evaluate --model RUN_OR_ZIP (--env ID ... | --suite table1)``.
+
+Writes ``results.md`` (seed 000 Table 1's layout, with the paper's numbers for the
+``table1`` suite), ``results.csv`` and ``results.json`` to ``--output``; with
+``--save-video`` one mp4 per env, with ``--attention`` the actor's attention maps of one
+episode per env (``attention_<env>.png`` and ``.npz``).  A graph policy runs on any number of
+blocks: it is rebuilt for each env and takes the saved weights.  Examples::
+
+    python -m sb3_blocks.evaluate --model logs/sac/paper_1 --suite table1 --seeds 0 1 2 --episodes 20
+    python -m sb3_blocks.evaluate --model model.zip --save-video --attention \\
+      --env FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import List, Optional
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_blocks.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--model", required=True, help="a model zip, or a run folder (best_model.zip, else model.zip)")
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument("--env", nargs="+", help="env ids to evaluate on")
+    group.add_argument("--suite", choices=["table1"], help="a named suite (table1: seed 000 Table 1's columns)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes per seed (default: 20)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="evaluation seeds (default: 0 1 2)")
+    p.add_argument(
+        "--deterministic",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="use the policy's mean action (default; --no-deterministic samples)",
+    )
+    p.add_argument("--save-video", action="store_true", help="write one mp4 per env")
+    p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps (default: 50 N)")
+    p.add_argument("--video-size", type=int, default=320, help="video width and height in pixels (default: 320)")
+    p.add_argument("--attention", action="store_true", help="draw the actor's attention maps of one episode per env")
+    p.add_argument("--output", default="evaluation", help="output folder (default: evaluation)")
+    p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    return p
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = parser().parse_args(argv)
+    from sb3_blocks.envs import make_env
+    from sb3_blocks.evaluation import SUITES, EvaluationError, evaluate_suite, load_model, policy_for
+    from sb3_blocks.evaluation.media import attention_maps, plot_attention
+
+    if args.suite:
+        envs = [(label, env_id) for label, env_id, _, _ in SUITES[args.suite]]
+        paper = {label: (mean, std) for label, _, mean, std in SUITES[args.suite]}
+    else:
+        envs = [(env_id, env_id) for env_id in args.env]
+        paper = None
+    try:
+        rows = evaluate_suite(
+            args.model,
+            envs,
+            episodes=args.episodes,
+            seeds=args.seeds,
+            deterministic=args.deterministic,
+            save_video=args.save_video,
+            output=args.output,
+            device=args.device,
+            paper=paper,
+            video_size=args.video_size,
+            max_steps=args.max_steps,
+        )
+        if args.attention:
+            import numpy as np
+
+            model = load_model(args.model, args.device)
+            for label, env_id in envs:
+                env = make_env(env_id)
+                maps = attention_maps(policy_for(model, env.observation_space), env, seed=args.seeds[0])
+                name = "".join(c if c.isalnum() else "_" for c in label)
+                np.savez(os.path.join(args.output, f"attention_{name}.npz"), attention=maps)
+                plot_attention(maps, os.path.join(args.output, f"attention_{name}.png"), title=label)
+    except (EvaluationError, ValueError) as error:
+        print(f"error: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 2
+    width = max(len(r["label"]) for r in rows)
+    for row in rows:
+        print(
+            f"{row['label']:<{width}}  success {row['success_rate']:.2f} +- {row['success_std']:.2f}  "
+            f"return {row['mean_return']:.1f}  length {row['mean_length']:.0f}"
+        )
+    print(f"results: {os.path.join(args.output, 'results.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
