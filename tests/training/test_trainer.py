@@ -336,3 +336,28 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
     np.testing.assert_allclose(
         resumed.predict(obs, deterministic=True)[0], trainer.model.predict(obs, deterministic=True)[0], atol=1e-6
     )
+
+
+def test_parallel_envs_and_video(tmp_path):
+    """--n-envs 2 trains on a SubprocVecEnv (one monitor file per env); --save-video writes
+    an mp4 of the deterministic policy into the run's videos/."""
+    args = cli_args(tmp_path, "--env", ENV1, "-n", "400", "--n-envs", "2", "--eval-freq", "1000", "--save-video")
+    assert main(args) == 0
+    run = only_run(tmp_path)
+    monitors = sorted(p.name for p in next((run / "monitor").iterdir()).iterdir())
+    assert monitors == ["0.monitor.csv", "1.monitor.csv"]
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["n_envs"] == 2
+    videos = list((run / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    trainer = start(
+        TrainArgs(
+            env=ENV1, n_envs=2, conf_file=str(write_conf(tmp_path)), log_folder=str(tmp_path / "logs2"), verbose=0
+        )
+    )
+    try:
+        assert isinstance(trainer.env, SubprocVecEnv) and trainer.env.num_envs == 2
+    finally:
+        trainer.close()
