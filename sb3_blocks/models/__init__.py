@@ -2,6 +2,8 @@
 
 * :class:`GraphFeaturesExtractor`: a ``BaseFeaturesExtractor`` for any SB3 algorithm
   (``policy_kwargs=dict(features_extractor_class=GraphFeaturesExtractor)``).
+* ``network="deepset" | "mhsa" | "graph_network" | "mlp"`` (extractor / policy keyword):
+  the ablations of :mod:`sb3_blocks.models.relational` in place of GATv2.
 * :class:`GraphSACPolicy`: SAC policy with a graph actor and graph critics (action in every
   node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)`` for the
   short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
@@ -9,6 +11,7 @@
 
 from sb3_blocks.models.extractors import (
     BACKENDS,
+    NETWORKS,
     POOLINGS,
     DenseGATv2Conv,
     DenseGraphNetwork,
@@ -28,13 +31,26 @@ from sb3_blocks.models.policies import (
     GraphSAC,
     GraphSACPolicy,
 )
+from sb3_blocks.models.relational import (
+    RELATIONAL_NETWORKS,
+    DeepSetNetwork,
+    GraphNetworkBlock,
+    MLPNetwork,
+    SelfAttentionBlock,
+    SelfAttentionNetwork,
+    make_relational_network,
+    network_kwargs,
+)
 
 __all__ = [
     "BACKENDS",
     "GRAPH_KWARGS",
+    "NETWORKS",
     "NODE_DIM",
     "POOLINGS",
+    "RELATIONAL_NETWORKS",
     "BlockGraph",
+    "DeepSetNetwork",
     "DenseGATv2Conv",
     "DenseGraphNetwork",
     "DensePooling",
@@ -42,13 +58,19 @@ __all__ = [
     "EnsembleLinear",
     "GraphContinuousCritic",
     "GraphFeaturesExtractor",
+    "GraphNetworkBlock",
     "GraphPolicy",
     "GraphQNetwork",
     "GraphSAC",
     "GraphSACPolicy",
+    "MLPNetwork",
     "PyGGraphNetwork",
+    "SelfAttentionBlock",
+    "SelfAttentionNetwork",
     "batched_edge_index",
     "block_slots",
     "complete_edge_index",
     "make_graph_network",
+    "make_relational_network",
+    "network_kwargs",
 ]

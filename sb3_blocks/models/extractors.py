@@ -37,7 +37,7 @@ Every weight matrix is Xavier-uniform initialised (section 7.2.1), biases are ze
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Optional, Sequence, Tuple, Type
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Type
 
 import torch
 import torch.nn.functional as F
@@ -49,6 +49,9 @@ from sb3_blocks.models.graph import NODE_DIM, BlockGraph, batched_edge_index
 
 POOLINGS = ("attention", "mean", "max", "sum")
 BACKENDS = ("dense", "pyg")
+#: Message-passing cores selectable by name (``network=``): GATv2 (this module) and the
+#: ablations of :mod:`sb3_blocks.models.relational`.
+NETWORKS = ("gatv2", "deepset", "mhsa", "graph_network", "mlp")
 #: Score given to masked (padded) nodes before a softmax: finite, so no NaN anywhere.
 MASK_FILL = -1e9
 
@@ -539,10 +542,12 @@ class DenseGraphNetwork(nn.Module):
         self.pool = DensePooling(embed_dim, pooling, n_ensemble)
 
     def reset_parameters(self) -> None:
-        for module in self.modules():
-            reset = getattr(module, "reset_parameters", None)
-            if module is not self and callable(reset):
-                reset()
+        # Each child resets its own parameters (a DenseGATv2Conv sizes the Xavier bound of
+        # its combined [W_l | W_r] matrix per projection; resetting its inner EnsembleLinear
+        # directly would use the combined width).
+        children: List[Any] = [self.embed, *self.convs, *(self.norms or ()), self.pool]
+        for child in children:
+            child.reset_parameters()
 
     def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
         if x.dim() == 3:
@@ -643,8 +648,29 @@ class PyGGraphNetwork(nn.Module):
         return self.pool(h, batch, dim_size=batch_size).unsqueeze(0)
 
 
-def make_graph_network(in_channels: int, backend: str = "dense", **kwargs: Any) -> nn.Module:
-    """A :class:`DenseGraphNetwork` (``backend="dense"``) or :class:`PyGGraphNetwork` (``"pyg"``)."""
+def make_graph_network(
+    in_channels: int, backend: str = "dense", network: str = "gatv2", n_nodes: Optional[int] = None, **kwargs: Any
+) -> nn.Module:
+    """A graph network by name.
+
+    ``network="gatv2"`` (default): a :class:`DenseGraphNetwork` (``backend="dense"``) or
+    :class:`PyGGraphNetwork` (``"pyg"``).  ``"deepset"``, ``"mhsa"``, ``"graph_network"``,
+    ``"mlp"``: the networks of :mod:`sb3_blocks.models.relational` (dense only; see
+    :func:`~sb3_blocks.models.relational.make_relational_network` for their keyword
+    arguments).  ``n_nodes`` (the fixed number of node slots) is used only by ``"mlp"``.
+    """
+    from sb3_blocks.models.relational import make_relational_network, network_kwargs
+
+    _choice("network", network, NETWORKS)
+    if network != "gatv2":
+        if _choice("backend", backend, BACKENDS) != "dense":
+            raise ValueError(f"backend={backend!r} exists only for network='gatv2'; network={network!r} is dense")
+        return make_relational_network(network, in_channels, n_nodes=n_nodes, **kwargs)
+    unknown = sorted(set(kwargs) - set(network_kwargs("gatv2")) - {"n_ensemble"})
+    if unknown:
+        raise ValueError(
+            f"unknown keyword argument(s) {unknown} for network='gatv2'; valid: {', '.join(network_kwargs('gatv2'))}"
+        )
     cls = {"dense": DenseGraphNetwork, "pyg": PyGGraphNetwork}[_choice("backend", backend, BACKENDS)]
     return cls(in_channels, **kwargs)
 
@@ -676,7 +702,18 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
     :param activation_fn: activation class (``nn.LeakyReLU``)
     :param negative_slope: LeakyReLU slope inside the GATv2 attention (0.2)
     :param backend: ``"dense"`` (default, fast) or ``"pyg"`` (torch-geometric layers)
-    :raises ValueError: if ``observation_space`` is not a FetchBlockConstruction Dict space
+    :param network: the message-passing core: ``"gatv2"`` (default, the network above),
+        or, for ablations (:mod:`sb3_blocks.models.relational`), ``"deepset"`` (no
+        interaction), ``"mhsa"`` (multi-head dot-product self-attention), ``"graph_network"``
+        (full GN block: edge, node and global updates) or ``"mlp"`` (flat MLP for the fixed
+        ``N`` of the space: neither permutation invariant nor N-independent).  The arguments
+        above apply where they make sense (``heads`` to ``"mhsa"``, ``n_rounds`` to all but
+        ``"mlp"``, ...); one that does not apply must keep its default
+    :param network_kwargs: further arguments of the selected network: ``rho_layers``
+        (deepset), ``ff_dim`` (mhsa), ``readout`` (graph_network: ``"global"`` or
+        ``"nodes"``), ``mlp_layers`` (mlp)
+    :raises ValueError: if ``observation_space`` is not a FetchBlockConstruction Dict space,
+        for an unknown ``network`` or an argument the network does not take
 
     Shapes:
         - **input:** dict of ``observation (B, 10 + 15 M)``, ``achieved_goal (B, 3 M + 3)``,
@@ -697,14 +734,22 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
         activation_fn: Type[nn.Module] = nn.LeakyReLU,
         negative_slope: float = 0.2,
         backend: str = "dense",
+        network: str = "gatv2",
+        **network_kwargs: Any,
     ) -> None:
         graph = BlockGraph(observation_space)  # validates the space before anything else
         super().__init__(observation_space, features_dim=_check_positive("embed_dim", embed_dim))
         self.graph = graph
         self.backend = backend
+        self.network = _choice("network", network, NETWORKS)
+        if "n_nodes" in network_kwargs or "n_ensemble" in network_kwargs:
+            raise ValueError("n_nodes is read from the observation space and n_ensemble is 1; do not pass them")
+        if network != "gatv2":
+            network_kwargs = dict(network_kwargs, network=network, n_nodes=graph.n_slots)
         self.gnn = make_graph_network(
             NODE_DIM,
             backend,
+            **network_kwargs,
             embed_dim=embed_dim,
             n_rounds=n_rounds,
             heads=heads,

@@ -53,6 +53,7 @@ from sb3_blocks.models.extractors import (
     xavier_uniform_,
 )
 from sb3_blocks.models.graph import BlockGraph
+from sb3_blocks.models.relational import RELATIONAL_NETWORKS
 
 #: Keyword arguments of the graph networks (those of :class:`GraphFeaturesExtractor`).
 GRAPH_KWARGS = (
@@ -66,6 +67,12 @@ GRAPH_KWARGS = (
     "activation_fn",
     "negative_slope",
     "backend",
+    # The network selector and the arguments of the relational ablations (sb3_blocks.models.relational).
+    "network",
+    "rho_layers",
+    "ff_dim",
+    "readout",
+    "mlp_layers",
 )
 
 
@@ -76,7 +83,9 @@ class GraphQNetwork(nn.Module):
     :param net_arch: hidden sizes of the MLP head after pooling
     :param activation_fn: activation class of the MLP head
     :param n_ensemble: number of critics ``K`` run together (dense backend only)
-    :param graph_kwargs: keyword arguments of the graph network (see :data:`GRAPH_KWARGS`)
+    :param graph_kwargs: keyword arguments of the graph network (see :data:`GRAPH_KWARGS`;
+        ``network`` selects the core)
+    :param n_nodes: the fixed number of node slots (needed by ``network="mlp"`` only)
 
     Shapes:
         - **input:** nodes ``(B, N, in_channels)``, mask ``(B, N)`` bool or ``None``
@@ -90,10 +99,13 @@ class GraphQNetwork(nn.Module):
         activation_fn: Type[nn.Module] = nn.LeakyReLU,
         n_ensemble: int = 1,
         graph_kwargs: Optional[Dict[str, Any]] = None,
+        n_nodes: Optional[int] = None,
     ) -> None:
         super().__init__()
         graph_kwargs = dict(graph_kwargs or {})
         backend = graph_kwargs.pop("backend", "dense")
+        if graph_kwargs.get("network", "gatv2") != "gatv2":
+            graph_kwargs["n_nodes"] = n_nodes
         self.gnn = make_graph_network(in_channels, backend, n_ensemble=n_ensemble, **graph_kwargs)
         sizes = [cast(int, self.gnn.embed_dim), *net_arch]
         layers: List[nn.Module] = []
@@ -155,12 +167,16 @@ class GraphContinuousCritic(BaseModel):
         self.fused = bool(fuse_critics) and self.graph_kwargs.get("backend", "dense") == "dense"
         node_dim = self.graph.node_dim
         if self.fused:
-            self.q_net = GraphQNetwork(node_dim, net_arch, activation_fn, self.n_critics, self.graph_kwargs)
+            self.q_net = GraphQNetwork(
+                node_dim, net_arch, activation_fn, self.n_critics, self.graph_kwargs, n_nodes=self.graph.n_slots
+            )
             self.q_networks: List[nn.Module] = []
         else:
             self.q_networks = []
             for idx in range(self.n_critics):
-                q_net = GraphQNetwork(node_dim, net_arch, activation_fn, 1, self.graph_kwargs)
+                q_net = GraphQNetwork(
+                    node_dim, net_arch, activation_fn, 1, self.graph_kwargs, n_nodes=self.graph.n_slots
+                )
                 self.add_module(f"qf{idx}", q_net)
                 self.q_networks.append(q_net)
 
@@ -190,8 +206,11 @@ class GraphSACPolicy(SACPolicy):
     graph defaults, plus the graph ones below.  The graph network's settings are
     ``features_extractor_kwargs`` (those of :class:`GraphFeaturesExtractor`: ``embed_dim``,
     ``n_rounds``, ``heads``, ``concat``, ``shared_rounds``, ``layer_norm``, ``pooling``,
-    ``activation_fn``, ``negative_slope``, ``backend``); the critics use the same unless
-    ``critic_graph_kwargs`` is given.
+    ``activation_fn``, ``negative_slope``, ``backend``, and ``network`` with its own
+    arguments: ``"gatv2"`` (default), ``"deepset"``, ``"mhsa"``, ``"graph_network"`` or
+    ``"mlp"``, see :mod:`sb3_blocks.models.relational`); the critics use the same unless
+    ``critic_graph_kwargs`` is given, e.g.
+    ``policy_kwargs=dict(features_extractor_kwargs=dict(network="deepset"))``.
 
     :param observation_space: the Dict space of a FetchBlockConstruction env (any ``N``,
         padded or not)
@@ -297,7 +316,7 @@ class GraphSACPolicy(SACPolicy):
     def _maybe_compile(self, module: nn.Module) -> None:
         if self.compile_networks:
             for child in module.modules():
-                if isinstance(child, (DenseGraphNetwork, PyGGraphNetwork)):
+                if isinstance(child, (DenseGraphNetwork, PyGGraphNetwork, *RELATIONAL_NETWORKS.values())):
                     child.compile()
 
     def make_actor(self, features_extractor: Optional[BaseFeaturesExtractor] = None) -> Actor:

@@ -231,8 +231,25 @@ def active_params(space: SearchSpace, entry: Mapping[str, Any]) -> List[str]:
     if uses_her(entry):
         names += [n for n in HER_PARAMS if n in space.dimensions]
     if uses_graph(entry):
-        names += [n for n in GRAPH_PARAMS if n in space.dimensions]
+        accepted = graph_params_for(entry)
+        names += [n for n in GRAPH_PARAMS if n in space.dimensions and n in accepted]
     return names
+
+
+def graph_params_for(entry: Mapping[str, Any]) -> Sequence[str]:
+    """The graph parameters that the entry's network takes (e.g. no ``heads`` for a
+    DeepSet, no ``pooling`` for a graph network that reads out its global vector).
+
+    :param entry: the resolved configuration entry
+    """
+    from sb3_blocks.models import network_kwargs
+
+    extractor = dict((entry.get("policy_kwargs") or {}).get("features_extractor_kwargs") or {})
+    network = extractor.get("network", "gatv2")
+    accepted = [n for n in GRAPH_PARAMS if n in network_kwargs(network)]
+    if network == "graph_network" and extractor.get("readout", "global") == "global":
+        accepted = [n for n in accepted if n != "pooling"]
+    return accepted
 
 
 def sample(trial: Any, space: SearchSpace, entry: Mapping[str, Any]) -> Dict[str, Any]:

@@ -182,3 +182,17 @@ def test_extractor_under_td3_multi_input_policy():
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1)
+
+
+def test_reset_parameters_restores_the_construction_time_xavier_bounds():
+    from sb3_blocks.models import DenseGraphNetwork
+
+    torch.manual_seed(0)
+    net = DenseGraphNetwork(28, embed_dim=64, heads=4)
+    bound = lambda w: w.abs().max().item()  # noqa: E731
+    before = [bound(conv.lin.weight) for conv in net.convs]
+    net.reset_parameters()
+    after = [bound(conv.lin.weight) for conv in net.convs]
+    expected = (6.0 / (64 + 64)) ** 0.5  # per projection: fan_in 64, fan_out H * C = 64
+    for b, a in zip(before, after):
+        assert 0.9 * expected < a <= expected + 1e-6 and 0.9 * expected < b <= expected + 1e-6

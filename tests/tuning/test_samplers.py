@@ -167,3 +167,19 @@ def test_space_file_errors(tmp_path):
 def test_apply_rejects_unknown_parameters():
     with pytest.raises(ConfigError, match=r"unknown trial parameter\(s\) \['ent_coef'\]"):
         samplers.apply({"ent_coef": 0.1}, GRAPH_ENTRY)
+
+
+@pytest.mark.parametrize(
+    "network, readout, expected",
+    [
+        ("gatv2", None, {"embed_dim", "heads", "n_rounds", "layer_norm", "pooling"}),
+        ("deepset", None, {"embed_dim", "n_rounds", "layer_norm", "pooling"}),
+        ("graph_network", "global", {"embed_dim", "n_rounds", "layer_norm"}),
+        ("graph_network", "nodes", {"embed_dim", "n_rounds", "layer_norm", "pooling"}),
+    ],
+)
+def test_only_the_graph_parameters_the_network_takes_are_sampled(network, readout, expected):
+    extractor = {"network": network, **({"readout": readout} if readout else {})}
+    entry = resolve({"policy": "GraphPolicy", "policy_kwargs": {"features_extractor_kwargs": extractor}}, SAC)
+    names = set(samplers.active_params(SearchSpace(), entry)) & set(samplers.GRAPH_PARAMS)
+    assert names == expected

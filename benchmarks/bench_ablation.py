@@ -1,0 +1,333 @@
+"""Ablation of the relational core: GATv2 vs DeepSet, self-attention, graph network and MLP.
+
+Every variant is :class:`~sb3_blocks.models.GraphSACPolicy` with the same nodes, the same
+decoder and the same defaults (embedding 64, 3 rounds, 4 heads where there are heads,
+LayerNorm, attention pooling), selected by ``features_extractor_kwargs=dict(network=NAME)``
+for the actor and the critics (the action in every critic node):
+``gatv2`` (default), ``deepset``, ``mhsa``, ``graph_network``, ``mlp`` (flat baseline for a
+fixed ``N``).
+
+Two modes:
+
+* **timing** (default): ms per SAC gradient step (``model.train``, replay sampling included)
+  at ``N = 1, 3, 6`` blocks, batch 256, one torch thread, on a plain ``DictReplayBuffer``
+  filled with random transitions (the cost of a step does not depend on the data), with
+  SB3's ``MultiInputPolicy`` MLP ``[256, 256, 256]`` timed in the same process as the
+  baseline (``rate = sb3-mlp ms / variant ms``, > 1 means faster than it).
+* **learning** (``--learning``): each network trained on the first curriculum stage
+  (1 block, incremental reward) for a fixed env-step budget on several seeds, through
+  :mod:`sb3_blocks.training.trainer` with ``hyperparams/sac.yml``'s entry (its
+  ``policy_kwargs`` kept, ``features_extractor_kwargs.network`` added); one run folder per
+  (network, seed) under ``--log-folder``, a learning-curve PNG per network
+  (:func:`~sb3_blocks.evaluation.media.plot_runs`, mean and min-max over seeds), one PNG of
+  all networks' evaluation success rates against env steps, and a markdown table.
+
+Examples (the full benchmark, then smoke runs)::
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py
+    OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --learning --budget 100000 --seeds 0,1,2
+    OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --steps 2 --repeats 1 --n-blocks 1,3
+    OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --learning --budget 300 --seeds 0 --eval-freq 200 \
+        --eval-episodes 2 --hyperparams learning_starts:150 batch_size:32 -f /tmp/ablation_smoke
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Sequence
+
+import numpy as np
+import torch
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
+
+import sb3_blocks  # noqa: F401  (registers the environments)
+from sb3_blocks.envs import FetchBlockConstructionEnv
+from sb3_blocks.models import NETWORKS, GraphSACPolicy
+
+#: The first stage of hyperparams/curriculum/paper.yml.
+FIRST_STAGE = (
+    "FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
+)
+#: SB3's MLP policy, the in-process baseline of the timing mode.
+SB3_MLP = "sb3-mlp"
+
+
+def _ints(text: str) -> List[int]:
+    return [int(v) for v in text.split(",") if v]
+
+
+def _networks(text: str) -> List[str]:
+    names = [v for v in text.split(",") if v]
+    unknown = [n for n in names if n not in NETWORKS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown network(s) {unknown}; valid: {', '.join(NETWORKS)}")
+    return names
+
+
+# ------------------------------------------------------------------------------ timing
+def make_model(variant: str, n_blocks: int, buffer_size: int, device: str, seed: int) -> SAC:
+    """A SAC model on ``n_blocks`` blocks with a replay buffer of ``buffer_size`` random transitions."""
+    env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
+    if variant == SB3_MLP:
+        policy: Any = "MultiInputPolicy"
+        policy_kwargs: Dict[str, Any] = dict(net_arch=[256, 256, 256])
+    else:
+        policy, policy_kwargs = GraphSACPolicy, dict(features_extractor_kwargs=dict(network=variant))
+    model = SAC(
+        policy, env, policy_kwargs=policy_kwargs, buffer_size=buffer_size, learning_starts=0, device=device, seed=seed
+    )
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    rng = np.random.default_rng(seed)
+    spaces = env.observation_space.spaces
+    for _ in range(buffer_size):
+        obs = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
+        nxt = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
+        model.replay_buffer.add(obs, nxt, rng.uniform(-1, 1, (1, 4)), rng.standard_normal(1), np.zeros(1), [{}])
+    return model
+
+
+def time_train(model: SAC, batch: int, steps: int, warmup: int, repeats: int) -> float:
+    """Median milliseconds per gradient step."""
+    model.train(gradient_steps=warmup, batch_size=batch)
+    times = []
+    for _ in range(repeats):
+        if model.device.type == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        model.train(gradient_steps=steps, batch_size=batch)
+        if model.device.type == "cuda":
+            torch.cuda.synchronize()
+        times.append((time.perf_counter() - start) / steps * 1e3)
+    return statistics.median(times)
+
+
+def run_timing(args: argparse.Namespace) -> None:
+    variants = list(args.networks) + [SB3_MLP]
+    rows = []
+    for n_blocks in args.n_blocks:
+        ms: Dict[str, float] = {}
+        params: Dict[str, int] = {}
+        for variant in variants:  # one model at a time: the buffers of all would not matter, the RAM might
+            model = make_model(variant, n_blocks, args.batch, args.device, args.seed)
+            trained = list(model.policy.actor.parameters()) + list(model.policy.critic.parameters())
+            params[variant] = sum(p.numel() for p in trained)
+            ms[variant] = time_train(model, args.batch, args.steps, args.warmup, args.repeats)
+            del model
+        rows.append((n_blocks, ms, params))
+        print(f"N={n_blocks} B={args.batch}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items()), flush=True)
+
+    print(
+        f"\ntorch {torch.__version__}, {torch.get_num_threads()} thread(s), device {args.device}; "
+        f"ms per SAC gradient step at batch {args.batch} (median of {args.repeats} x {args.steps} steps, replay "
+        f"sampling included, plain replay buffer of random transitions); rate = {SB3_MLP} ms / network ms "
+        "(> 1: faster than SB3's MultiInputPolicy [256, 256, 256])\n"
+    )
+    header = ["network"] + [f"N={n} ms/step" for n, _, _ in rows] + [f"N={n} rate" for n, _, _ in rows]
+    header.append(f"parameters (N={rows[-1][0]})")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for variant in variants:
+        cells = [variant] + [f"{ms[variant]:.2f}" for _, ms, _ in rows]
+        cells += [f"{ms[SB3_MLP] / ms[variant]:.2f}x" for _, ms, _ in rows]
+        cells.append(f"{rows[-1][2][variant]:,}")
+        print("| " + " | ".join(cells) + " |")
+
+
+# ---------------------------------------------------------------------------- learning
+def _policy_kwargs(network: str, conf_file: str | None) -> Dict[str, Any]:
+    """The config entry's ``policy_kwargs`` with ``features_extractor_kwargs.network`` set."""
+    from sb3_blocks.training.config import evaluate_string, load_file, select_entry
+    from sb3_blocks.training.trainer import HYPERPARAMS_DIR
+
+    path = conf_file or str(HYPERPARAMS_DIR / "sac.yml")
+    entry = select_entry(load_file(path), FIRST_STAGE, path)
+    kwargs = entry.get("policy_kwargs") or {}
+    kwargs = dict(evaluate_string(kwargs) if isinstance(kwargs, str) else kwargs)
+    kwargs["features_extractor_kwargs"] = {**(kwargs.get("features_extractor_kwargs") or {}), "network": network}
+    return kwargs
+
+
+def _summary(run_dirs: Sequence[Path], window: int) -> Dict[str, Any]:
+    from sb3_blocks.evaluation.media import load_run_curves
+
+    finals, bests, train_rates, steps_to = [], [], [], []
+    for run in run_dirs:
+        curves = load_run_curves(str(run))
+        if len(curves["eval_success"]):
+            finals.append(float(curves["eval_success"][-1]))
+            bests.append(float(curves["eval_success"].max()))
+            hit = np.nonzero(curves["eval_success"] >= 0.9)[0]
+            steps_to.append(float(curves["eval_steps"][hit[0]]) if len(hit) else float("nan"))
+        successes = np.nan_to_num(curves["successes"][-window:])
+        if len(successes):
+            train_rates.append(float(successes.mean()))
+    return dict(final=finals, best=bests, train=train_rates, steps_to_90=steps_to)
+
+
+def _fmt(values: Sequence[float], digits: int = 2) -> str:
+    values = [v for v in values if not np.isnan(v)]
+    if not values:
+        return "-"
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
+
+
+def _plot_all(results: Dict[str, List[Path]], output: Path, budget: int) -> None:
+    """Evaluation success rate against env steps, one line (mean over seeds) per network."""
+    from sb3_blocks.evaluation.media import _pyplot, load_run_curves
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for network, run_dirs in results.items():
+        curves = [load_run_curves(str(r)) for r in run_dirs]
+        curves = [c for c in curves if len(c["eval_steps"])]
+        if not curves:
+            continue
+        grid = np.unique(np.concatenate([c["eval_steps"] for c in curves]))
+        values = np.stack([np.interp(grid, c["eval_steps"], c["eval_success"]) for c in curves])
+        line = ax.plot(grid, values.mean(0), "o-", ms=3, label=f"{network} ({len(curves)} seed(s))")[0]
+        if len(curves) > 1:
+            ax.fill_between(grid, values.min(0), values.max(0), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("evaluation success rate (deterministic)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(0, budget)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("first curriculum stage (1 block, stack False): relational core ablation", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(output, dpi=120)
+    plt.close(fig)
+
+
+def run_learning(args: argparse.Namespace) -> None:
+    from sb3_blocks.evaluation.media import plot_runs
+    from sb3_blocks.training.config import parse_overrides
+    from sb3_blocks.training.trainer import TrainArgs, start
+
+    overrides = parse_overrides(args.hyperparams)
+    out = Path(args.log_folder)
+    out.mkdir(parents=True, exist_ok=True)
+    results: Dict[str, List[Path]] = {}
+    wall: Dict[str, List[float]] = {}
+    for network in args.networks:
+        policy_kwargs = _policy_kwargs(network, args.conf_file)
+        for seed in args.seeds:
+            train_args = TrainArgs(
+                algo="sac",
+                env=FIRST_STAGE,
+                n_timesteps=args.budget,
+                log_folder=str(out / network),
+                seed=seed,
+                device=args.device,
+                conf_file=args.conf_file,
+                hyperparams={**overrides, "policy_kwargs": policy_kwargs},
+                eval_freq=args.eval_freq,
+                eval_episodes=args.eval_episodes,
+                save_freq=0,
+                verbose=args.verbose,
+            )
+            began = time.perf_counter()
+            run_dir = start(train_args).run()
+            wall.setdefault(network, []).append(time.perf_counter() - began)
+            results.setdefault(network, []).append(run_dir)
+            print(f"{network} seed {seed}: {run_dir} ({wall[network][-1]:.0f} s)", flush=True)
+        png = plot_runs(
+            [str(r) for r in results[network]],
+            str(out / f"ablation_{network}.png"),
+            title=f"network={network}, {FIRST_STAGE.split('_')[1]}, seeds {','.join(map(str, args.seeds))}",
+        )
+        print(f"  curves: {png}", flush=True)
+    combined = out / "ablation_success.png"
+    _plot_all(results, combined, args.budget)
+
+    summary = {network: _summary(runs, args.window) for network, runs in results.items()}
+    print(
+        f"\nFirst stage ({FIRST_STAGE}), {args.budget} env steps, seeds {args.seeds}, evaluation every "
+        f"{args.eval_freq} steps on {args.eval_episodes} episodes (mean ± std over seeds)\n"
+    )
+    header = [
+        "network",
+        "final eval success",
+        "best eval success",
+        f"train success (last {args.window} ep.)",
+        "steps to 90% eval",
+        "wall s / run",
+    ]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for network, s in summary.items():
+        cells = [
+            network,
+            _fmt(s["final"]),
+            _fmt(s["best"]),
+            _fmt(s["train"]),
+            _fmt(s["steps_to_90"], 0),
+            _fmt(wall[network], 0),
+        ]
+        print("| " + " | ".join(cells) + " |")
+    print(f"\nall networks: {combined}")
+    with open(out / "ablation_summary.json", "w") as file:
+        json.dump(
+            {
+                "budget": args.budget,
+                "seeds": args.seeds,
+                "summary": summary,
+                "wall_s": wall,
+                "runs": {k: [str(r) for r in v] for k, v in results.items()},
+            },
+            file,
+            indent=1,
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--networks", type=_networks, default=list(NETWORKS), help="comma-separated network names")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seed", type=int, default=0, help="timing: model seed")
+    # timing
+    parser.add_argument("--n-blocks", type=_ints, default=[1, 3, 6], help="timing: comma-separated N")
+    parser.add_argument("--batch", type=int, default=256, help="timing: batch size")
+    parser.add_argument("--steps", type=int, default=20, help="timing: gradient steps per timing")
+    parser.add_argument("--warmup", type=int, default=3, help="timing: untimed gradient steps first")
+    parser.add_argument("--repeats", type=int, default=3, help="timing: timings per cell (median reported)")
+    # learning
+    parser.add_argument("--learning", action="store_true", help="learning curves instead of timings")
+    parser.add_argument("--budget", type=int, default=100_000, help="learning: env steps per run")
+    parser.add_argument("--seeds", type=_ints, default=[0, 1, 2], help="learning: comma-separated seeds")
+    parser.add_argument("--eval-freq", type=int, default=5000, help="learning: env steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=50, help="learning: episodes per evaluation")
+    parser.add_argument("--window", type=int, default=100, help="learning: training episodes in the table's rate")
+    parser.add_argument("--conf-file", default=None, help="learning: hyperparameter file (default hyperparams/sac.yml)")
+    parser.add_argument(
+        "-params",
+        "--hyperparams",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="learning: overrides of the config entry for every run (not policy_kwargs), e.g. learning_starts:100",
+    )
+    parser.add_argument("-f", "--log-folder", default="logs/ablation", help="learning: where the runs go")
+    parser.add_argument("--verbose", type=int, default=0, help="learning: trainer verbosity")
+    args = parser.parse_args(argv)
+
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    torch.set_num_threads(args.threads)
+    if args.learning:
+        run_learning(args)
+    else:
+        run_timing(args)
+
+
+if __name__ == "__main__":
+    main()
