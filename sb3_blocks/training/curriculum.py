@@ -86,9 +86,7 @@ class Curriculum:
             raise ConfigError("curriculum eval_episodes and eval_freq must be >= 1")
 
     @classmethod
-    def single(
-        cls, env: str, env_kwargs: Dict[str, Any], eval_env_kwargs: Dict[str, Any], **kwargs: Any
-    ) -> Curriculum:
+    def single(cls, env: str, env_kwargs: Dict[str, Any], eval_env_kwargs: Dict[str, Any], **kwargs: Any) -> Curriculum:
         """A run without a curriculum: one stage that never advances."""
         stage = Stage(env=env, env_kwargs=dict(env_kwargs), eval_env_kwargs=dict(eval_env_kwargs))
         return cls(stages=[stage], threshold=None, **kwargs)
