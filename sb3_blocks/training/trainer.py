@@ -375,6 +375,11 @@ class Trainer:
     def run(self) -> Path:
         """Train until the budget is spent or the curriculum is complete."""
         self._begin_stage()
+        self._log(
+            f"training {self.algo_class.__name__} in {self.run_dir}: stage {self.stage} ({self.current.name}), "
+            f"step {self.model.num_timesteps} of {self.total_timesteps}, evaluating every "
+            f"{self.curriculum.eval_freq} steps"
+        )
         callback = CurriculumCallback(self, save_freq=self.args.save_freq)
         try:
             while self.model.num_timesteps < self.total_timesteps:
