@@ -71,6 +71,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
     p.add_argument("--save-video", action="store_true", help="write an mp4 per finished stage to RUN_DIR/videos")
     p.add_argument("--verbose", type=int, default=1, help="0 quiet, 1 progress lines (default), 2 SB3 output")
+    p.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads (default: 1; -1 for torch's default). Our small networks gain little from "
+        "more, and on a 2-core machine a multi-threaded run beside any other busy process is many "
+        "times slower",
+    )
     return p
 
 
@@ -82,6 +90,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         # Every flag's destination is a TrainArgs field of the same name.
         values = vars(args)
+        threads = values.pop("num_threads")
+        if threads > 0:
+            import torch
+
+            torch.set_num_threads(threads)
         values["hyperparams"] = parse_overrides(args.hyperparams)
         values["env_kwargs"] = parse_overrides(args.env_kwargs, "env kwarg")
         train_args = TrainArgs(**values)
