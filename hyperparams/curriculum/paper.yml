@@ -1,6 +1,10 @@
 # Seed 000's working curriculum (section 6.3): incremental reward with the gripper-away
 # term; a stage ends when the deterministic policy succeeds in >= 90% of the evaluation
-# episodes.  Stages are not padded: each N trains at its own cost and the graph policy
+# episodes.  One change: the first stage (1 block) uses Block1Only, i.e. the same reward
+# without the gripper-away +1.  With that term, HER's relabelled goals (mostly "the block
+# stays where it is", achieved by doing nothing) pay +1 for moving the gripper away, and
+# two first-stage runs here (70k and 90k steps) collapsed to a policy that drives the
+# gripper off the table whatever the goal (BENCHMARKS.md).  Stages are not padded: each N trains at its own cost and the graph policy
 # (N-independent) moves to the next stage with its weights, target critics, optimizers and
 # alpha, on a fresh replay buffer.  To carry the buffer over instead, pad every stage to
 # one observation space with `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
@@ -10,7 +14,8 @@ eval_freq: 10000
 keep_replay_buffer: true
 stages:
   - name: 1 block, stack False
-    env: FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    # Block1Only: for one block, the incremental reward without the gripper-away +1 (see above).
+    env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
   - name: 2 blocks, Simple case
     env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase_Simple-v1
   - name: 2 blocks, stack False
