@@ -36,16 +36,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Sequence
 
 import numpy as np
 import torch
+
+# Shared with the policy benchmark (this folder is on sys.path when a script here runs).
+from bench_policy import fill_random, time_train  # noqa: E402
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import SAC
-from stable_baselines3.common.logger import Logger
 
 import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
@@ -83,29 +84,7 @@ def make_model(variant: str, n_blocks: int, buffer_size: int, device: str, seed:
     model = SAC(
         policy, env, policy_kwargs=policy_kwargs, buffer_size=buffer_size, learning_starts=0, device=device, seed=seed
     )
-    model.set_logger(Logger(folder=None, output_formats=[]))
-    rng = np.random.default_rng(seed)
-    spaces = env.observation_space.spaces
-    for _ in range(buffer_size):
-        obs = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
-        nxt = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
-        model.replay_buffer.add(obs, nxt, rng.uniform(-1, 1, (1, 4)), rng.standard_normal(1), np.zeros(1), [{}])
-    return model
-
-
-def time_train(model: SAC, batch: int, steps: int, warmup: int, repeats: int) -> float:
-    """Median milliseconds per gradient step."""
-    model.train(gradient_steps=warmup, batch_size=batch)
-    times = []
-    for _ in range(repeats):
-        if model.device.type == "cuda":
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        model.train(gradient_steps=steps, batch_size=batch)
-        if model.device.type == "cuda":
-            torch.cuda.synchronize()
-        times.append((time.perf_counter() - start) / steps * 1e3)
-    return statistics.median(times)
+    return fill_random(model, buffer_size, seed)
 
 
 def run_timing(args: argparse.Namespace) -> None:

@@ -72,9 +72,15 @@ def make_model(name: str, n_blocks: int, buffer_size: int, device: str, seed: in
         device=device,
         seed=seed,
     )
+    return fill_random(model, buffer_size, seed)
+
+
+def fill_random(model: SAC, buffer_size: int, seed: int) -> SAC:
+    """Silence ``model``'s logger and fill its replay buffer with ``buffer_size`` random
+    transitions (the cost of a gradient step does not depend on the data)."""
     model.set_logger(Logger(folder=None, output_formats=[]))
     rng = np.random.default_rng(seed)
-    spaces = env.observation_space.spaces
+    spaces = model.observation_space.spaces
     for _ in range(buffer_size):
         obs = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}
         nxt = {key: rng.standard_normal((1, *space.shape)) for key, space in spaces.items()}

@@ -1,0 +1,50 @@
+"""Builders shared by the model tests: real observations, padding, block permutations."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from stable_baselines3.common.utils import ConstantSchedule
+
+from sb3_blocks.models import GraphSACPolicy
+
+
+def _policy(env, **kwargs) -> GraphSACPolicy:
+    return GraphSACPolicy(env.observation_space, env.action_space, ConstantSchedule(3e-4), **kwargs)
+
+
+def _observations(env, n: int = 4, seed: int = 0):
+    """A batch of real observations: resets followed by a few random steps (non-zero velocities)."""
+    rng = np.random.default_rng(seed)
+    batch = []
+    for k in range(n):
+        obs, _ = env.reset(seed=seed + k)
+        for _ in range(3):
+            obs, *_ = env.step(rng.uniform(-1, 1, 4))
+        batch.append(obs)
+    return {key: torch.as_tensor(np.stack([o[key] for o in batch]), dtype=torch.float32) for key in batch[0]}
+
+
+def _unpad(padded, n_blocks: int):
+    """The unpadded observation of the same state as a padded one."""
+    return {
+        "observation": padded["observation"][:, : 10 + 15 * n_blocks],
+        "achieved_goal": torch.cat([padded["achieved_goal"][:, : 3 * n_blocks], padded["achieved_goal"][:, -3:]], 1),
+        "desired_goal": torch.cat([padded["desired_goal"][:, : 3 * n_blocks], padded["desired_goal"][:, -3:]], 1),
+    }
+
+
+def _permute_blocks(obs, idx: torch.Tensor):
+    """The same states with the blocks (and their goals) listed in the order ``idx``."""
+    b, n = obs["observation"].shape[0], len(idx)
+    blocks = obs["observation"][:, 10:].reshape(b, n, 15)[:, idx].reshape(b, 15 * n)
+    out = {"observation": torch.cat([obs["observation"][:, :10], blocks], 1)}
+    for key in ("achieved_goal", "desired_goal"):
+        goals = obs[key][:, : 3 * n].reshape(b, n, 3)[:, idx].reshape(b, 3 * n)
+        out[key] = torch.cat([goals, obs[key][:, 3 * n :]], 1)
+    return out
+
+
+def _outputs(policy: GraphSACPolicy, obs, actions):
+    with torch.no_grad():
+        return policy.actor(obs, deterministic=True), policy.critic(obs, actions)
