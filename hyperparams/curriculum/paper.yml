@@ -2,9 +2,10 @@
 # term; a stage ends when the deterministic policy succeeds in >= 90% of the evaluation
 # episodes.  One change: the first stage (1 block) uses Block1Only, i.e. the same reward
 # without the gripper-away +1.  With that term, HER's relabelled goals (mostly "the block
-# stays where it is", achieved by doing nothing) pay +1 for moving the gripper away, and
-# two first-stage runs here (70k and 90k steps) collapsed to a policy that drives the
-# gripper off the table whatever the goal (BENCHMARKS.md).  Stages are not padded: each N trains at its own cost and the graph policy
+# stays where it is", achieved by doing nothing) pay +1 for moving the gripper away; two
+# first-stage runs here (70k and 90k steps) ended with a policy that drives the gripper
+# off the table whatever the goal (BENCHMARKS.md; whether Block1Only cures it is being
+# measured).  Stages are not padded: each N trains at its own cost and the graph policy
 # (N-independent) moves to the next stage with its weights, target critics, optimizers and
 # alpha, on a fresh replay buffer.  To carry the buffer over instead, pad every stage to
 # one observation space with `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
