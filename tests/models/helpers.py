@@ -48,3 +48,19 @@ def _permute_blocks(obs, idx: torch.Tensor):
 def _outputs(policy: GraphSACPolicy, obs, actions):
     with torch.no_grad():
         return policy.actor(obs, deterministic=True), policy.critic(obs, actions)
+
+
+def _assert_every_parameter_gets_a_gradient(policy: GraphSACPolicy, obs) -> None:
+    """A critic loss and an actor loss as in SAC.train reach every parameter (batch of 4)."""
+    # Critic loss (as SAC.train): every critic parameter.
+    actions = torch.rand(4, 4) * 2 - 1
+    critic_loss = sum(((q - torch.randn(4, 1)) ** 2).mean() for q in policy.critic(obs, actions))
+    critic_loss.backward()
+    for name, param in policy.critic.named_parameters():
+        assert param.grad is not None and param.grad.abs().sum() > 0, f"critic parameter {name} got no gradient"
+    # Actor loss (as SAC.train): every actor parameter.
+    actions_pi, log_prob = policy.actor.action_log_prob(obs)
+    q_pi = torch.cat(policy.critic(obs, actions_pi), dim=1).min(dim=1, keepdim=True).values
+    (0.1 * log_prob.reshape(-1, 1) - q_pi).mean().backward()
+    for name, param in policy.actor.named_parameters():
+        assert param.grad is not None and param.grad.abs().sum() > 0, f"actor parameter {name} got no gradient"

@@ -28,7 +28,14 @@ from sb3_blocks.models import (
     make_graph_network,
 )
 from sb3_blocks.training.config import evaluate_string
-from tests.models.helpers import _observations, _outputs, _permute_blocks, _policy, _unpad
+from tests.models.helpers import (
+    _assert_every_parameter_gets_a_gradient,
+    _observations,
+    _outputs,
+    _permute_blocks,
+    _policy,
+    _unpad,
+)
 
 torch.set_num_threads(1)
 
@@ -320,16 +327,7 @@ def test_options(kwargs):
 def test_every_parameter_gets_a_gradient(three_blocks, network):
     env, obs = three_blocks
     policy = _policy(env, **_tiny(network))
-    actions = torch.rand(4, 4) * 2 - 1
-    critic_loss = sum(((q - torch.randn(4, 1)) ** 2).mean() for q in policy.critic(obs, actions))
-    critic_loss.backward()
-    for name, param in policy.critic.named_parameters():
-        assert param.grad is not None and param.grad.abs().sum() > 0, f"critic parameter {name} got no gradient"
-    actions_pi, log_prob = policy.actor.action_log_prob(obs)
-    q_pi = torch.cat(policy.critic(obs, actions_pi), dim=1).min(dim=1, keepdim=True).values
-    (0.1 * log_prob.reshape(-1, 1) - q_pi).mean().backward()
-    for name, param in policy.actor.named_parameters():
-        assert param.grad is not None and param.grad.abs().sum() > 0, f"actor parameter {name} got no gradient"
+    _assert_every_parameter_gets_a_gradient(policy, obs)
 
 
 # ---------------------------------------------------------------------------- SB3 integration
