@@ -22,7 +22,14 @@ from sb3_blocks.models.extractors import (
     PyGGraphNetwork,
     make_graph_network,
 )
-from sb3_blocks.models.graph import NODE_DIM, BlockGraph, batched_edge_index, block_slots, complete_edge_index
+from sb3_blocks.models.graph import (
+    NODE_DIM,
+    BlockGraph,
+    RunningNormalizer,
+    batched_edge_index,
+    block_slots,
+    complete_edge_index,
+)
 from sb3_blocks.models.policies import (
     GRAPH_KWARGS,
     GraphContinuousCritic,
@@ -50,6 +57,7 @@ __all__ = [
     "POOLINGS",
     "RELATIONAL_NETWORKS",
     "BlockGraph",
+    "RunningNormalizer",
     "DeepSetNetwork",
     "DenseGATv2Conv",
     "DenseGraphNetwork",

@@ -712,6 +712,9 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
     :param network_kwargs: further arguments of the selected network: ``rho_layers``
         (deepset), ``ff_dim`` (mhsa), ``readout`` (graph_network: ``"global"`` or
         ``"nodes"``), ``mlp_layers`` (mlp)
+    :param normalize_input: standardise the node features with running statistics gathered
+        in training mode (:class:`~sb3_blocks.models.graph.RunningNormalizer`, shared by all
+        nodes); off by default, as Table 2 ("Input normalization: None")
     :raises ValueError: if ``observation_space`` is not a FetchBlockConstruction Dict space,
         for an unknown ``network`` or an argument the network does not take
 
@@ -735,9 +738,10 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
         negative_slope: float = 0.2,
         backend: str = "dense",
         network: str = "gatv2",
+        normalize_input: bool = False,
         **network_kwargs: Any,
     ) -> None:
-        graph = BlockGraph(observation_space)  # validates the space before anything else
+        graph = BlockGraph(observation_space, normalize=normalize_input)  # validates the space first
         super().__init__(observation_space, features_dim=_check_positive("embed_dim", embed_dim))
         self.graph = graph
         self.backend = backend

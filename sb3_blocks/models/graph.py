@@ -94,14 +94,94 @@ def block_slots(observation_space: spaces.Space) -> Tuple[int, bool]:
     return n_slots, padded
 
 
+class RunningNormalizer(nn.Module):
+    r"""Standardise each channel with statistics of the inputs seen in training mode.
+
+    .. math::
+        y = \operatorname{clip}\big((x - \mu) / \max(\sigma, \epsilon),\; -c,\; c\big)
+
+    :math:`\mu, \sigma^2` are the mean and variance of every row seen while the module is in
+    training mode, merged batch by batch (Chan et al.'s parallel update), as HER's input
+    normaliser does; in evaluation mode they are only read.  Before the first update
+    (``running_count == 0``) the transform is the identity, then clipped.  The statistics are
+    float64 buffers named ``running_*``: they are saved in the state dict, and SB3 copies them
+    from a network to its target network at every update, as it does batch-norm statistics.
+
+    :param channels: size of the last input dimension
+    :param eps: floor of :math:`\sigma` (0.01, as HER), so that a nearly constant channel is
+        not blown up
+    :param clip: bound :math:`c` of the output (5, as HER)
+
+    Shapes:
+        - **input:** ``(..., channels)``, and optionally a bool ``mask`` of the leading
+          dimensions: the rows that update the statistics (all rows if ``None``)
+        - **output:** same shape as the input
+    """
+
+    running_mean: Tensor
+    running_var: Tensor
+    running_count: Tensor
+
+    def __init__(self, channels: int, eps: float = 0.01, clip: float = 5.0) -> None:
+        super().__init__()
+        if channels < 1 or not eps > 0 or not clip > 0:
+            raise ValueError(f"need channels >= 1, eps > 0 and clip > 0; got {channels}, {eps}, {clip}")
+        self.channels, self.eps, self.clip = int(channels), float(eps), float(clip)
+        self.register_buffer("running_mean", torch.zeros(self.channels, dtype=torch.float64))
+        self.register_buffer("running_var", torch.ones(self.channels, dtype=torch.float64))
+        self.register_buffer("running_count", torch.zeros((), dtype=torch.float64))
+
+    def reset_parameters(self) -> None:
+        """Forget the statistics (back to the identity)."""
+        self.running_mean.zero_()
+        self.running_var.fill_(1.0)
+        self.running_count.zero_()
+
+    @torch.no_grad()
+    def update(self, rows: Tensor) -> None:
+        """Merge the statistics of ``rows`` ``(K, channels)`` into the running ones (in place,
+        so that references held by SB3's target-network copy stay valid)."""
+        if rows.shape[-1] != self.channels:
+            raise ValueError(f"expected rows with {self.channels} channels, got shape {tuple(rows.shape)}")
+        rows = rows.reshape(-1, self.channels).to(torch.float64)
+        n_new = rows.shape[0]
+        if n_new == 0:
+            return
+        batch_mean = rows.mean(0)
+        batch_var = rows.var(0, unbiased=False)
+        count = self.running_count
+        total = count + n_new
+        delta = batch_mean - self.running_mean
+        m2 = self.running_var * count + batch_var * n_new + delta.square() * (count * n_new / total)
+        self.running_mean.add_(delta * (n_new / total))
+        self.running_var.copy_(m2 / total)
+        self.running_count.copy_(total)
+
+    def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        if self.training:
+            self.update(x if mask is None else x[mask])
+        mean = self.running_mean.to(x.dtype)
+        std = self.running_var.sqrt().clamp_min(self.eps).to(x.dtype)
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+    def extra_repr(self) -> str:
+        return f"{self.channels}, eps={self.eps}, clip={self.clip}, count={int(self.running_count.item())}"
+
+
 class BlockGraph(nn.Module):
     r"""Node features and mask of the block graph, :math:`X_i = [r \| b_i \| g_i (\| a)]`.
 
-    No parameters; a module so that it moves and saves with the networks that use it.
+    No parameters; a module so that it moves and saves with the networks that use it.  With
+    ``normalize=True`` the 28 state channels of the nodes (not the action, already in
+    ``[-1, 1]``) go through a :class:`RunningNormalizer` shared by all nodes, so the statistics
+    do not depend on ``M`` or on the order of the blocks; padded nodes neither update nor use
+    them (they are masked downstream).
 
     :param observation_space: the Dict space of a FetchBlockConstruction env (any ``M``,
         padded or not)
     :param action_dim: if > 0, :meth:`forward` expects an action and appends it to every node
+    :param normalize: standardise the node features with running statistics (off: Table 2's
+        "Input normalization: None")
 
     Shapes:
         - **input:** a dict of float tensors ``observation (B, 10 + 15 M)``,
@@ -111,11 +191,12 @@ class BlockGraph(nn.Module):
           nodes, or ``None`` when the observations are not padded (every node is real)
     """
 
-    def __init__(self, observation_space: spaces.Space, action_dim: int = 0) -> None:
+    def __init__(self, observation_space: spaces.Space, action_dim: int = 0, normalize: bool = False) -> None:
         super().__init__()
         self.n_slots, self.padded = block_slots(observation_space)
         self.action_dim = int(action_dim)
         self.node_dim = NODE_DIM + self.action_dim
+        self.normalizer = RunningNormalizer(NODE_DIM) if normalize else None
 
     def forward(self, obs: Mapping[str, Tensor], action: Optional[Tensor] = None) -> Tuple[Tensor, Optional[Tensor]]:
         """:param obs: observation batch (see the class docstring)
@@ -124,11 +205,14 @@ class BlockGraph(nn.Module):
         """
         state = obs["observation"]
         batch, m = state.shape[0], self.n_slots
+        mask = obs[MASK_KEY] > 0.5 if self.padded else None
         parts = [
             state[:, None, :ROBOT_DIM].expand(batch, m, ROBOT_DIM),
             state[:, ROBOT_DIM:].reshape(batch, m, BLOCK_DIM),
             obs["desired_goal"][:, : GOAL_DIM * m].reshape(batch, m, GOAL_DIM),
         ]
+        if self.normalizer is not None:
+            parts = [self.normalizer(torch.cat(parts, dim=-1), mask)]
         if self.action_dim:
             if action is None or action.shape[-1] != self.action_dim:
                 got = None if action is None else tuple(action.shape)
@@ -137,7 +221,6 @@ class BlockGraph(nn.Module):
         elif action is not None:
             raise ValueError("this BlockGraph was built with action_dim=0 but received an action")
         nodes = torch.cat(parts, dim=-1)
-        mask = obs[MASK_KEY] > 0.5 if self.padded else None
         return nodes, mask
 
     def extra_repr(self) -> str:

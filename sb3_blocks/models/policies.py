@@ -73,6 +73,8 @@ GRAPH_KWARGS = (
     "ff_dim",
     "readout",
     "mlp_layers",
+    # Not a network argument: the node normaliser of the BlockGraph in front of the network.
+    "normalize_input",
 )
 
 
@@ -131,7 +133,8 @@ class GraphContinuousCritic(BaseModel):
     :param n_critics: number of critics
     :param share_features_extractor: must be False: the action enters the graph, so there
         are no action-free features to share with the actor
-    :param graph_kwargs: keyword arguments of the graph networks (see :data:`GRAPH_KWARGS`)
+    :param graph_kwargs: keyword arguments of the graph networks (see :data:`GRAPH_KWARGS`;
+        ``normalize_input`` goes to the critics' :class:`~sb3_blocks.models.graph.BlockGraph`)
     :param fuse_critics: run the critics as one batched network with stacked (independent)
         weights; only with the dense backend, ignored with ``backend="pyg"``
     :raises ValueError: for ``share_features_extractor=True`` or a space that is not a
@@ -160,10 +163,11 @@ class GraphContinuousCritic(BaseModel):
                 "of every critic node; use share_features_extractor=False"
             )
         super().__init__(observation_space, action_space, features_extractor=None, normalize_images=normalize_images)
-        self.graph = BlockGraph(observation_space, get_action_dim(action_space))
+        self.graph_kwargs = dict(graph_kwargs or {})
+        normalize = bool(self.graph_kwargs.pop("normalize_input", False))
+        self.graph = BlockGraph(observation_space, get_action_dim(action_space), normalize=normalize)
         self.share_features_extractor = False
         self.n_critics = int(n_critics)
-        self.graph_kwargs = dict(graph_kwargs or {})
         self.fused = bool(fuse_critics) and self.graph_kwargs.get("backend", "dense") == "dense"
         node_dim = self.graph.node_dim
         if self.fused:

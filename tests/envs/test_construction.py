@@ -11,7 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.envs.ids import CASES, REWARD_TYPES
-from tests.envs.helpers import env_id, make
+from tests.envs.helpers import env_id, make, scripted_action
 
 SAMPLE = [(n, case, reward) for n in (1, 2, 4) for case in CASES for reward in REWARD_TYPES]
 
@@ -273,3 +273,26 @@ def test_render_custom_size():
     env = gym.make(env_id(1), render_mode="rgb_array", width=64, height=48)
     env.reset(seed=0)
     assert env.render().shape == (48, 64, 3)
+
+
+@pytest.mark.parametrize(
+    "n_blocks, stack_only, at_least",
+    [(1, False, 0.9), (2, True, 0.8)],
+    ids=["1 block, table or air", "2-block tower"],
+)
+def test_a_scripted_controller_solves_the_task(n_blocks, stack_only, at_least):
+    """The physics allow what the agent must learn: grasp from the table, carry, hold in the
+    air, stack.  (A learning run that fails cannot blame the simulation.)"""
+    env = make(n_blocks, reward_type="Incremental", stack_only=stack_only)
+    successes = []
+    for seed in range(20):
+        obs, _ = env.reset(seed=seed)
+        state: dict = {}
+        terminated = truncated = False
+        while not (terminated or truncated):
+            obs, reward, terminated, truncated, info = env.step(scripted_action(obs, state))
+        assert not terminated, "FetchBlockConstruction episodes only end by truncation"
+        successes.append(info["is_success"])
+        if info["is_success"]:
+            assert reward in (0.0, 1.0), f"a solved episode's last incremental reward is 0 or +1, got {reward}"
+    assert np.mean(successes) >= at_least, f"scripted success {np.mean(successes):.2f} < {at_least}"

@@ -16,6 +16,7 @@ from sb3_blocks.models import (
     DenseGraphNetwork,
     DensePooling,
     PyGGraphNetwork,
+    RunningNormalizer,
     batched_edge_index,
     block_slots,
     complete_edge_index,
@@ -103,6 +104,70 @@ def test_nodes_with_action_and_mask():
 
 
 # ---------------------------------------------------------------------------- edges
+# ---------------------------------------------------------------------------- normalisation
+def test_running_normalizer_statistics_equal_those_of_all_rows_seen():
+    rng = np.random.default_rng(0)
+    norm = RunningNormalizer(3, eps=1e-6, clip=100.0)
+    x = torch.as_tensor(rng.normal([1.3, 0.75, 0.4], [0.1, 0.2, 0.001], (50, 3)), dtype=torch.float32)
+    norm.eval()
+    torch.testing.assert_close(norm(x), x, rtol=0, atol=0)  # identity before any statistics
+    norm.train()
+    rows = [rng.normal([1.3, 0.75, 0.4], [0.1, 0.2, 0.001], (k, 3)) for k in (7, 1, 40, 13)]
+    for batch in rows:
+        norm(torch.as_tensor(batch))
+    seen = np.concatenate(rows)
+    assert norm.running_count.item() == len(seen)
+    np.testing.assert_allclose(norm.running_mean.numpy(), seen.mean(0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(norm.running_var.numpy(), seen.var(0), rtol=1e-10, atol=0)
+    norm.eval()
+    before = norm.running_mean.clone()
+    y = norm(x)
+    assert torch.equal(norm.running_mean, before), "evaluation mode must not update the statistics"
+    expected = (x.double() - seen.mean(0)) / np.sqrt(seen.var(0))
+    torch.testing.assert_close(y, expected.float(), rtol=0, atol=1e-4)  # float32 inputs
+
+
+def test_running_normalizer_floor_and_clip():
+    norm = RunningNormalizer(2, eps=0.01, clip=5.0)
+    norm(torch.tensor([[0.0, 1.0], [0.0, 1.0], [0.0, 1.0]]))  # constant channels: std 0
+    norm.eval()
+    out = norm(torch.tensor([[0.02, 2.0], [-0.001, 1.0]]))
+    torch.testing.assert_close(out, torch.tensor([[2.0, 5.0], [-0.1, 0.0]]))  # / 0.01, then clipped
+    with pytest.raises(ValueError, match="eps > 0"):
+        RunningNormalizer(2, eps=0.0)
+    norm.reset_parameters()
+    assert norm.running_count.item() == 0 and torch.equal(norm.running_var, torch.ones(2, dtype=torch.float64))
+
+
+def test_normalized_nodes_share_statistics_and_ignore_padding():
+    padded_env = FetchBlockConstructionEnv(n_blocks=2, max_blocks=4)
+    plain_env = FetchBlockConstructionEnv(n_blocks=2)
+    obs_padded, obs_plain = [], []
+    for seed in range(3):
+        obs_padded.append(_obs_tensors(padded_env.reset(seed=seed)[0]))
+        obs_plain.append(_obs_tensors(plain_env.reset(seed=seed)[0]))
+    padded = {k: torch.cat([o[k] for o in obs_padded]) for k in obs_padded[0]}
+    plain = {k: torch.cat([o[k] for o in obs_plain]) for k in obs_plain[0]}
+    graph_padded = BlockGraph(padded_env.observation_space, action_dim=4, normalize=True)
+    graph_plain = BlockGraph(plain_env.observation_space, action_dim=4, normalize=True)
+    actions = torch.rand(3, 4) * 2 - 1
+    nodes_padded, mask = graph_padded(padded, actions)
+    nodes_plain, _ = graph_plain(plain, actions)
+    # One set of 28 statistics over the 6 real nodes; padded slots update nothing.
+    assert graph_padded.normalizer.running_count.item() == graph_plain.normalizer.running_count.item() == 6
+    torch.testing.assert_close(graph_padded.normalizer.running_mean, graph_plain.normalizer.running_mean)
+    torch.testing.assert_close(nodes_padded[mask], nodes_plain.reshape(6, -1))
+    raw, _ = BlockGraph(plain_env.observation_space, action_dim=4)(plain, actions)
+    torch.testing.assert_close(nodes_plain[..., 28:], raw[..., 28:], rtol=0, atol=0)  # the action is untouched
+    real = nodes_plain[..., :28].reshape(6, 28)
+    varying = raw[..., :28].reshape(6, 28).std(0) > 0.05  # channels whose std is above the floor
+    torch.testing.assert_close(real.mean(0), torch.zeros(28), rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        real[:, varying].std(0, unbiased=False), torch.ones(int(varying.sum())), rtol=0, atol=1e-4
+    )
+    assert "normalizer" not in dict(BlockGraph(plain_env.observation_space).named_children())
+
+
 def test_complete_edge_index_is_cached_and_complete():
     edges = complete_edge_index(3, 2)
     assert edges is complete_edge_index(3, 2)

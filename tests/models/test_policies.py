@@ -155,10 +155,9 @@ def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
         learning_starts=50 * n_blocks + 10,
         batch_size=32,
         buffer_size=1000,
-        policy_kwargs=TINY,
         seed=0,
         device="cpu",
-        **kwargs,
+        **{"policy_kwargs": TINY, **kwargs},
     )
 
 
@@ -188,6 +187,61 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path):
         expected, _ = model.predict(obs, deterministic=True)
         actual, _ = loaded.predict(obs, deterministic=True)
         assert np.array_equal(expected, actual)
+
+
+def test_input_normalization_trains_saves_and_loads(tmp_path):
+    model = _her_model(
+        policy_kwargs=dict(
+            net_arch=[16], features_extractor_kwargs=dict(**TINY["features_extractor_kwargs"], normalize_input=True)
+        )
+    )
+    actor_norm = model.actor.features_extractor.graph.normalizer
+    critic_norm, target_norm = model.critic.graph.normalizer, model.critic_target.graph.normalizer
+    assert actor_norm is not None and critic_norm is not None and target_norm is not None
+    model.learn(150)
+    # Updated from the training batches only (SB3 calls each network on 32-sample batches of 2 blocks).
+    assert critic_norm.running_count.item() > 0 and critic_norm.running_count.item() % 64 == 0
+    assert actor_norm.running_count.item() > 0
+    # SB3 copies the critic's running_* buffers to the target critic at every update.
+    for name in ("running_mean", "running_var", "running_count"):
+        assert torch.equal(getattr(critic_norm, name), getattr(target_norm, name)), name
+    assert (critic_norm.running_var[:3].sqrt() > 0.01).all()  # the gripper moved: real statistics
+    path = tmp_path / "normalized.zip"
+    model.save(path)
+    loaded = SAC.load(path, env=model.get_env(), device="cpu")
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items()):
+        assert torch.equal(a, b), name
+    obs, _ = FetchBlockConstructionEnv(n_blocks=2).reset(seed=3)
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    # Prediction (evaluation mode) reads the statistics and leaves them alone.
+    count = loaded.actor.features_extractor.graph.normalizer.running_count.clone()
+    loaded.predict(obs, deterministic=True)
+    assert torch.equal(loaded.actor.features_extractor.graph.normalizer.running_count, count)
+
+
+def test_normalized_policy_is_permutation_invariant_and_fits_any_number_of_blocks(three_blocks):
+    env, obs = three_blocks
+    kwargs = dict(
+        net_arch=[16], features_extractor_kwargs=dict(**TINY["features_extractor_kwargs"], normalize_input=True)
+    )
+    torch.manual_seed(4)
+    policy = _policy(env, **kwargs)
+    policy.set_training_mode(True)
+    policy.actor(obs)
+    policy.critic(obs, torch.zeros(4, 4))  # gather statistics
+    policy.set_training_mode(False)
+    actions = torch.rand(4, 4) * 2 - 1
+    ref_action, ref_q = _outputs(policy, obs, actions)
+    action, q = _outputs(policy, _permute_blocks(obs, torch.tensor([2, 0, 1])), actions)
+    torch.testing.assert_close(action, ref_action, rtol=0, atol=1e-5)
+    torch.testing.assert_close(q[0], ref_q[0], rtol=0, atol=1e-5)
+    big_env = FetchBlockConstructionEnv(n_blocks=5)
+    big = _policy(big_env, **kwargs)
+    big.load_state_dict(policy.state_dict(), strict=True)
+    big.set_training_mode(False)
+    assert torch.equal(big.critic.graph.normalizer.running_mean, policy.critic.graph.normalizer.running_mean)
+    action, (q1, _) = _outputs(big, _observations(big_env, n=2), torch.zeros(2, 4))
+    assert action.shape == (2, 4) and torch.isfinite(q1).all()
 
 
 def test_short_name_without_touching_sb3_aliases():
