@@ -212,7 +212,8 @@ class GraphSACPolicy(SACPolicy):
     ``n_rounds``, ``heads``, ``concat``, ``shared_rounds``, ``layer_norm``, ``pooling``,
     ``activation_fn``, ``negative_slope``, ``backend``, and ``network`` with its own
     arguments: ``"gatv2"`` (default), ``"deepset"``, ``"mhsa"``, ``"graph_network"`` or
-    ``"mlp"``, see :mod:`sb3_blocks.models.relational`); the critics use the same unless
+    ``"mlp"``, see :mod:`sb3_blocks.models.relational`, and ``normalize_input``, the running
+    standardisation of the nodes); the critics use the same unless
     ``critic_graph_kwargs`` is given, e.g.
     ``policy_kwargs=dict(features_extractor_kwargs=dict(network="deepset"))``.
 

@@ -25,6 +25,7 @@ parameter                    values                         sets
 ``n_rounds``                 1, 2, 3                        ``features_extractor_kwargs``
 ``layer_norm``               True, False                    ``features_extractor_kwargs``
 ``pooling``                  attention, mean, max, sum      ``features_extractor_kwargs``
+``normalize_input``          True, False                    ``features_extractor_kwargs``
 ===========================  =============================  ===============================
 
 ``gradient_steps = max(1, round(gradient_ratio * train_freq))``.
@@ -58,7 +59,7 @@ ALGO_PARAMS = ("learning_rate", "gamma", "tau", "batch_size", "train_freq", "gra
 #: Parameters of ``HerReplayBuffer`` (``replay_buffer_kwargs``).
 HER_PARAMS = ("n_sampled_goal", "goal_selection_strategy")
 #: Parameters of the graph network (``policy_kwargs["features_extractor_kwargs"]``).
-GRAPH_PARAMS = ("embed_dim", "heads", "n_rounds", "layer_norm", "pooling")
+GRAPH_PARAMS = ("embed_dim", "heads", "n_rounds", "layer_norm", "pooling", "normalize_input")
 PARAMS = ALGO_PARAMS + HER_PARAMS + GRAPH_PARAMS
 
 Choice = Union[None, bool, int, float, str]
@@ -101,6 +102,7 @@ DEFAULT_SPACE: Dict[str, Dimension] = {
     "n_rounds": [1, 2, 3],
     "layer_norm": [True, False],
     "pooling": ["attention", "mean", "max", "sum"],
+    "normalize_input": [True, False],
 }
 
 _POSITIVE_INT = ("batch_size", "train_freq", "n_sampled_goal", "embed_dim", "heads", "n_rounds")
@@ -246,7 +248,8 @@ def graph_params_for(entry: Mapping[str, Any]) -> Sequence[str]:
 
     extractor = dict((entry.get("policy_kwargs") or {}).get("features_extractor_kwargs") or {})
     network = extractor.get("network", "gatv2")
-    accepted = [n for n in GRAPH_PARAMS if n in network_kwargs(network)]
+    # normalize_input belongs to the node builder in front of every network.
+    accepted = [n for n in GRAPH_PARAMS if n in network_kwargs(network) or n == "normalize_input"]
     if network == "graph_network" and extractor.get("readout", "global") == "global":
         accepted = [n for n in accepted if n != "pooling"]
     return accepted

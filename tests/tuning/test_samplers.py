@@ -172,10 +172,10 @@ def test_apply_rejects_unknown_parameters():
 @pytest.mark.parametrize(
     "network, readout, expected",
     [
-        ("gatv2", None, {"embed_dim", "heads", "n_rounds", "layer_norm", "pooling"}),
-        ("deepset", None, {"embed_dim", "n_rounds", "layer_norm", "pooling"}),
-        ("graph_network", "global", {"embed_dim", "n_rounds", "layer_norm"}),
-        ("graph_network", "nodes", {"embed_dim", "n_rounds", "layer_norm", "pooling"}),
+        ("gatv2", None, {"embed_dim", "heads", "n_rounds", "layer_norm", "pooling", "normalize_input"}),
+        ("deepset", None, {"embed_dim", "n_rounds", "layer_norm", "pooling", "normalize_input"}),
+        ("graph_network", "global", {"embed_dim", "n_rounds", "layer_norm", "normalize_input"}),
+        ("graph_network", "nodes", {"embed_dim", "n_rounds", "layer_norm", "pooling", "normalize_input"}),
     ],
 )
 def test_only_the_graph_parameters_the_network_takes_are_sampled(network, readout, expected):
