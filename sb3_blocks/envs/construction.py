@@ -84,7 +84,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     drawn per episode).  Options: ``simple_case`` (one block starts at its goal);
     ``p_start_at_goal`` (with this probability 1..N-1 blocks start at their goals, towers
     built bottom-up: a partial stack); ``p_start_in_gripper`` (with this probability one
-    block starts between the fingers).
+    block starts between the fingers); ``p_start_near_gripper`` (with this probability one
+    block starts on the table within 10 cm, in xy, of the gripper: the region the usual
+    placement leaves out, so that grasping from the table is met early).
 
     **Episode End**
 
@@ -108,6 +110,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param simple_case: one block starts at its goal (needs ``n_blocks >= 2``)
     :param p_start_at_goal: probability that some blocks start at their goals
     :param p_start_in_gripper: probability that a block starts in the gripper
+    :param p_start_near_gripper: probability that a block starts on the table below the
+        gripper, closer than the usual 10 cm (at a distance drawn uniformly in [0, 10 cm])
     :param distance_threshold: ``eps``, metres
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
@@ -133,6 +137,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         simple_case: bool = False,
         p_start_at_goal: float = 0.0,
         p_start_in_gripper: float = 0.0,
+        p_start_near_gripper: float = 0.0,
         distance_threshold: float = rewards.DISTANCE_THRESHOLD,
         width: Optional[int] = None,
         height: Optional[int] = None,
@@ -151,6 +156,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             simple_case,
             p_start_at_goal,
             p_start_in_gripper,
+            p_start_near_gripper,
             distance_threshold,
             width,
             height,
@@ -186,6 +192,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.simple_case = bool(simple_case)
         self.p_start_at_goal = _probability("p_start_at_goal", p_start_at_goal)
         self.p_start_in_gripper = _probability("p_start_in_gripper", p_start_in_gripper)
+        self.p_start_near_gripper = _probability("p_start_near_gripper", p_start_near_gripper)
         self.distance_threshold = float(distance_threshold)
         size = self.render_size
         super().__init__(
@@ -234,7 +241,20 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         in_gripper = None
         if free and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
             in_gripper = free.pop(int(rng.integers(len(free))))
-        xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=self.goal[self.blocks_at_goal])
+        occupied = list(self.goal[self.blocks_at_goal])
+        if free and self.p_start_near_gripper > 0 and rng.uniform() < self.p_start_near_gripper:
+            near = free.pop(int(rng.integers(len(free))))
+            radius = rng.uniform(0.0, self.geometry.min_gripper_distance)
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+            position = np.array(
+                [
+                    *(np.asarray(self.geometry.gripper_xy) + radius * np.array([np.cos(angle), np.sin(angle)])),
+                    self.height_offset,
+                ]
+            )
+            self.set_block_poses(position[None], [near])
+            occupied.append(position)
+        xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=occupied)
         positions = np.array([[x, y, self.height_offset] for x, y in xy]).reshape(-1, 3)
         self.set_block_poses(positions, free)
         if in_gripper is not None:

@@ -172,3 +172,31 @@ def test_start_in_gripper_holds_the_block():
         obs, *_ = env.step(np.array([0.0, 0.0, 1.0, -1.0]))
     block_z = obs["observation"][12 + 15 * held]
     assert block_z > env.height_offset + 0.2  # lifted with the gripper
+
+
+def test_start_near_gripper_fills_the_region_the_usual_placement_leaves_out():
+    env = FetchBlockConstructionEnv(n_blocks=3, p_start_near_gripper=1.0)
+    gripper_xy = env.initial_gripper_xpos[:2]
+    nearest = []
+    for seed in range(40):
+        env.reset(seed=seed)
+        positions = env.block_positions()
+        distances = np.linalg.norm(positions[:, :2] - gripper_xy, axis=1)
+        near = np.flatnonzero(distances < 0.1)
+        assert len(near) == 1, f"seed {seed}: expected exactly one block within 10 cm, got {distances}"
+        np.testing.assert_allclose(positions[:, 2], env.height_offset, atol=1e-9)  # on the table
+        others = np.delete(positions, near, axis=0)
+        gaps = np.linalg.norm(others[:, None, :2] - positions[None, near, :2], axis=-1)
+        assert gaps.min() >= 0.06 - 1e-9, "the other blocks keep their distance from the near one"
+        nearest.append(distances.min())
+    assert min(nearest) < 0.02 and max(nearest) > 0.08  # spread over [0, 10 cm)
+    # Off (the default), the reset stream is the usual one: 10 cm or more from the gripper.
+    default, off = (
+        FetchBlockConstructionEnv(n_blocks=3),
+        FetchBlockConstructionEnv(n_blocks=3, p_start_near_gripper=0.0),
+    )
+    for seed in range(5):
+        a, _ = default.reset(seed=seed)
+        b, _ = off.reset(seed=seed)
+        np.testing.assert_array_equal(a["observation"], b["observation"])
+        assert np.linalg.norm(default.block_positions()[:, :2] - gripper_xy, axis=1).min() >= 0.1
