@@ -13,6 +13,11 @@ from sb3_blocks.envs import rewards
 from sb3_blocks.envs.ids import CASES, OBS_TYPES, REWARD_TYPES, STEPS_PER_BLOCK, check_n_blocks
 from sb3_blocks.envs.robot import FetchBlocksBaseEnv
 
+#: ``p_start_near_block``: largest x and y offset of the gripper from the block (metres).
+NEAR_XY = 0.02
+#: ``p_start_near_block``: largest height of the gripper above the block's centre (metres).
+NEAR_HEIGHT = 0.10
+
 
 def _probability(name: str, value: float) -> float:
     value = float(value)
@@ -84,9 +89,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     drawn per episode).  Options: ``simple_case`` (one block starts at its goal);
     ``p_start_at_goal`` (with this probability 1..N-1 blocks start at their goals, towers
     built bottom-up: a partial stack); ``p_start_in_gripper`` (with this probability one
-    block starts between the fingers); ``p_start_near_gripper`` (with this probability one
-    block starts on the table within 10 cm, in xy, of the gripper: the region the usual
-    placement leaves out, so that grasping from the table is met early).
+    block starts between the fingers); ``p_start_near_block`` (with this probability the
+    gripper starts open just above a block on the table, within 2 cm of it in x and y and
+    0 to 10 cm above its centre: the states before a grasp, met early).
 
     **Episode End**
 
@@ -110,8 +115,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param simple_case: one block starts at its goal (needs ``n_blocks >= 2``)
     :param p_start_at_goal: probability that some blocks start at their goals
     :param p_start_in_gripper: probability that a block starts in the gripper
-    :param p_start_near_gripper: probability that a block starts on the table below the
-        gripper, closer than the usual 10 cm (at a distance drawn uniformly in [0, 10 cm])
+    :param p_start_near_block: probability that the gripper starts open above a block on the
+        table (offsets uniform in +-2 cm in x and y, 0..10 cm in height; when no block
+        starts in the gripper)
     :param distance_threshold: ``eps``, metres
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
@@ -137,7 +143,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         simple_case: bool = False,
         p_start_at_goal: float = 0.0,
         p_start_in_gripper: float = 0.0,
-        p_start_near_gripper: float = 0.0,
+        p_start_near_block: float = 0.0,
         distance_threshold: float = rewards.DISTANCE_THRESHOLD,
         width: Optional[int] = None,
         height: Optional[int] = None,
@@ -156,7 +162,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             simple_case,
             p_start_at_goal,
             p_start_in_gripper,
-            p_start_near_gripper,
+            p_start_near_block,
             distance_threshold,
             width,
             height,
@@ -192,7 +198,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.simple_case = bool(simple_case)
         self.p_start_at_goal = _probability("p_start_at_goal", p_start_at_goal)
         self.p_start_in_gripper = _probability("p_start_in_gripper", p_start_in_gripper)
-        self.p_start_near_gripper = _probability("p_start_near_gripper", p_start_near_gripper)
+        self.p_start_near_block = _probability("p_start_near_block", p_start_near_block)
         self.distance_threshold = float(distance_threshold)
         size = self.render_size
         super().__init__(
@@ -209,6 +215,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         )
         self.goal_case = case
         self.blocks_at_goal: List[int] = []
+        self.block_in_gripper: Optional[int] = None
+        self.block_near_gripper: Optional[int] = None
         self._elapsed_steps = 0
 
     # ------------------------------------------------------------------ hooks
@@ -241,24 +249,17 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         in_gripper = None
         if free and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
             in_gripper = free.pop(int(rng.integers(len(free))))
-        occupied = list(self.goal[self.blocks_at_goal])
-        if free and self.p_start_near_gripper > 0 and rng.uniform() < self.p_start_near_gripper:
-            near = free.pop(int(rng.integers(len(free))))
-            radius = rng.uniform(0.0, self.geometry.min_gripper_distance)
-            angle = rng.uniform(0.0, 2.0 * np.pi)
-            position = np.array(
-                [
-                    *(np.asarray(self.geometry.gripper_xy) + radius * np.array([np.cos(angle), np.sin(angle)])),
-                    self.height_offset,
-                ]
-            )
-            self.set_block_poses(position[None], [near])
-            occupied.append(position)
-        xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=occupied)
+        xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=self.goal[self.blocks_at_goal])
         positions = np.array([[x, y, self.height_offset] for x, y in xy]).reshape(-1, 3)
         self.set_block_poses(positions, free)
+        self.block_near_gripper = None
         if in_gripper is not None:
             self.grasp_block(in_gripper)
+        elif free and self.p_start_near_block > 0 and rng.uniform() < self.p_start_near_block:
+            k = int(rng.integers(len(free)))
+            offset = np.r_[rng.uniform(-NEAR_XY, NEAR_XY, 2), rng.uniform(0.0, NEAR_HEIGHT)]
+            self.move_gripper(positions[k] + offset)
+            self.block_near_gripper = free[k]
         self.block_in_gripper = in_gripper
 
     def _reward_and_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[Any, Any]:

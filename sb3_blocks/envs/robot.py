@@ -284,6 +284,20 @@ class FetchBlocksBaseEnv(gym.Env):
         self.data.qpos[self._finger_qpos] = opening
         self.data.ctrl[self._finger_act] = 0.0
 
+    def move_gripper(self, target: np.ndarray, settle_steps: int = 5) -> None:
+        """Drive the gripper (its grip site) to ``target`` with the fingers open: first
+        horizontally at its current height, then vertically, ``settle_steps`` env steps of
+        physics each (call during reset; blocks below the path are not disturbed as long as
+        the path stays above them or the fingers straddle them)."""
+        m, d = self.model, self.data
+        mujoco.mj_forward(m, d)
+        offset = d.xpos[self._gripper_body] - d.site_xpos[self._grip_site]
+        d.ctrl[self._finger_act] = self._ctrl_high
+        for waypoint in (np.r_[target[:2], d.site_xpos[self._grip_site, 2]], np.asarray(target, dtype=float)):
+            d.mocap_pos[self._mocap] = waypoint + offset
+            d.mocap_quat[self._mocap] = GRIPPER_QUAT
+            mujoco.mj_step(m, d, nstep=N_SUBSTEPS * settle_steps)
+
     # -------------------------------------------------------------- rendering
     def _render_callback(self) -> None:
         """Move the goal markers to the goals (hidden markers stay transparent)."""

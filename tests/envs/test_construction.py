@@ -111,7 +111,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         simple_case=True,
         p_start_at_goal=0.25,
         p_start_in_gripper=0.5,
-        p_start_near_gripper=0.5,
+        p_start_near_block=0.5,
         distance_threshold=0.04,
     )
     names = [
@@ -124,7 +124,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "simple_case",
         "p_start_at_goal",
         "p_start_in_gripper",
-        "p_start_near_gripper",
+        "p_start_near_block",
         "distance_threshold",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
@@ -227,7 +227,7 @@ def test_inactive_blocks_take_no_part():
         (dict(n_blocks=4, max_blocks=3), r"max_blocks \(3\) must be >= the number of blocks \(4\)"),
         (dict(n_blocks=1, simple_case=True), "simple_case needs n_blocks >= 2"),
         (dict(p_start_at_goal=1.5), r"p_start_at_goal must be a probability in \[0, 1\]"),
-        (dict(p_start_near_gripper=-0.1), r"p_start_near_gripper must be a probability in \[0, 1\]"),
+        (dict(p_start_near_block=-0.1), r"p_start_near_block must be a probability in \[0, 1\]"),
         (dict(render_mode="video"), "unknown render_mode 'video'"),
         (dict(stack_only="yes"), "stack_only must be True or False"),
     ],

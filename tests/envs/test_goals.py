@@ -174,29 +174,34 @@ def test_start_in_gripper_holds_the_block():
     assert block_z > env.height_offset + 0.2  # lifted with the gripper
 
 
-def test_start_near_gripper_fills_the_region_the_usual_placement_leaves_out():
-    env = FetchBlockConstructionEnv(n_blocks=3, p_start_near_gripper=1.0)
-    gripper_xy = env.initial_gripper_xpos[:2]
-    nearest = []
-    for seed in range(40):
-        env.reset(seed=seed)
-        positions = env.block_positions()
-        distances = np.linalg.norm(positions[:, :2] - gripper_xy, axis=1)
-        near = np.flatnonzero(distances < 0.1)
-        assert len(near) == 1, f"seed {seed}: expected exactly one block within 10 cm, got {distances}"
-        np.testing.assert_allclose(positions[:, 2], env.height_offset, atol=1e-9)  # on the table
-        others = np.delete(positions, near, axis=0)
-        gaps = np.linalg.norm(others[:, None, :2] - positions[None, near, :2], axis=-1)
-        assert gaps.min() >= 0.06 - 1e-9, "the other blocks keep their distance from the near one"
-        nearest.append(distances.min())
-    assert min(nearest) < 0.02 and max(nearest) > 0.08  # spread over [0, 10 cm)
-    # Off (the default), the reset stream is the usual one: 10 cm or more from the gripper.
-    default, off = (
-        FetchBlockConstructionEnv(n_blocks=3),
-        FetchBlockConstructionEnv(n_blocks=3, p_start_near_gripper=0.0),
-    )
+def test_start_near_block_puts_the_open_gripper_just_above_a_block():
+    env = FetchBlockConstructionEnv(n_blocks=3, p_start_near_block=1.0)
+    heights, offsets = [], []
+    for seed in range(12):
+        obs, _ = env.reset(seed=seed)
+        near = env.block_near_gripper
+        assert near is not None and env.block_in_gripper is None
+        grip, block = obs["observation"][:3], obs["observation"][10 + 15 * near : 13 + 15 * near]
+        np.testing.assert_allclose(block[2], env.height_offset, atol=1e-3)  # still on the table
+        offsets.append(np.abs(grip[:2] - block[:2]).max())
+        heights.append(grip[2] - block[2])
+        np.testing.assert_allclose(obs["observation"][3:5], 0.05, atol=2e-3)  # fingers open
+        assert np.abs(obs["observation"][5:8]).max() < 1e-3, "the gripper has stopped"
+    assert max(offsets) <= 0.02 + 2e-3 and min(heights) >= -2e-3 and max(heights) <= 0.1 + 2e-3
+    assert max(heights) - min(heights) > 0.05  # spread over the height range
+    # Closing and lifting from there picks the block up.
+    env.reset(seed=0)
+    near = env.block_near_gripper
+    for action in [[0, 0, -1.0, 1]] * 5 + [[0, 0, 0, -1.0]] * 4 + [[0, 0, 1.0, -1.0]] * 6:
+        obs, *_ = env.step(np.array(action))
+    assert obs["observation"][12 + 15 * near] > env.height_offset + 0.1
+    # A block in the gripper takes precedence; off (the default), resets are the usual ones.
+    both = FetchBlockConstructionEnv(n_blocks=1, p_start_in_gripper=1.0, p_start_near_block=1.0)
+    both.reset(seed=0)
+    assert both.block_in_gripper == 0 and both.block_near_gripper is None
+    default, off = FetchBlockConstructionEnv(n_blocks=3), FetchBlockConstructionEnv(n_blocks=3, p_start_near_block=0.0)
     for seed in range(5):
         a, _ = default.reset(seed=seed)
         b, _ = off.reset(seed=seed)
         np.testing.assert_array_equal(a["observation"], b["observation"])
-        assert np.linalg.norm(default.block_positions()[:, :2] - gripper_xy, axis=1).min() >= 0.1
+        assert off.block_near_gripper is None
