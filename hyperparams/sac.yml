@@ -15,9 +15,15 @@
 #   concatenated to 64 channels, LayerNorm, attention pooling, decoder [64, 64, 64]).  A
 #   first-stage run with a 16-channel network (4 x 4) learned nothing in 70k steps
 #   (BENCHMARKS.md), so the CPU entry keeps the full width.
+# * input normalisation (features_extractor_kwargs normalize_input=True; Table 2 has none):
+#   running mean / std of the node features, shared by the nodes.  Without it a run whose
+#   episodes all start with the block in the gripper did not learn to carry it in 8k steps
+#   (0.00 success); with it, 0.80 at 12k (BENCHMARKS.md, first stage).
 # * fused Adam (optimizer_kwargs fused=True): one kernel per step instead of one per tensor.
 # * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
-#   block in the gripper in 30% of the training episodes (evaluation episodes: none).
+#   block in the gripper in 30% of the training episodes (evaluation episodes: none); and
+#   p_start_near_block=0.4: in 40% of the others the open gripper starts just above a
+#   block, so that grasps from the table happen early (ours, in the spirit of 7.2.2).
 default: &default
   n_timesteps: !!float 3e5
   policy: GraphPolicy
@@ -33,6 +39,7 @@ default: &default
   target_entropy: auto
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(n_sampled_goal=4, goal_selection_strategy='future')"
-  policy_kwargs: "dict(net_arch=[64, 64, 64], optimizer_kwargs=dict(fused=True))"
+  policy_kwargs: "dict(net_arch=[64, 64, 64], optimizer_kwargs=dict(fused=True), features_extractor_kwargs=dict(normalize_input=True))"
   env_kwargs:
     p_start_in_gripper: 0.3
+    p_start_near_block: 0.4

@@ -13,7 +13,7 @@ keeps the two in step), written as rl-zoo3 wants them:
   use, and YAML strings are evaluated in rl-zoo3's own namespace, which lacks our classes;
 * ``monitor_kwargs`` adds ``is_success`` to the monitor files: rl-zoo3 does that by itself
   only for gym's old robotics entry points and panda-gym;
-* ``env_kwargs`` (``p_start_in_gripper=0.3``) reaches the training env; rl-zoo3 gives its
+* ``env_kwargs`` (``p_start_in_gripper=0.3, p_start_near_block=0.4``) reaches the training env; rl-zoo3 gives its
   evaluation env the config's ``env_kwargs`` only when ``--env-kwargs`` is on the command
   line, so evaluation episodes start without the block in the gripper (as in
   ``python -m sb3_blocks.train``).
@@ -43,9 +43,14 @@ _graph_sac = dict(
     target_entropy="auto",
     replay_buffer_class=HerReplayBuffer,
     replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
-    # the graph network: GraphSACPolicy's defaults (Table 2), as in hyperparams/sac.yml
-    policy_kwargs=dict(net_arch=[64, 64, 64], optimizer_kwargs=dict(fused=True)),
-    env_kwargs=dict(p_start_in_gripper=0.3),
+    # the graph network: GraphSACPolicy's defaults (Table 2) with input normalisation, as in
+    # hyperparams/sac.yml
+    policy_kwargs=dict(
+        net_arch=[64, 64, 64],
+        optimizer_kwargs=dict(fused=True),
+        features_extractor_kwargs=dict(normalize_input=True),
+    ),
+    env_kwargs=dict(p_start_in_gripper=0.3, p_start_near_block=0.4),
     monitor_kwargs=dict(info_keywords=("is_success",)),
 )
 
