@@ -41,6 +41,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps (default: 50 N)")
     p.add_argument("--video-size", type=int, default=320, help="video width and height in pixels (default: 320)")
     p.add_argument("--attention", action="store_true", help="draw the actor's attention maps of one episode per env")
+    p.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="constructor arguments of every evaluation env, e.g. p_start_in_gripper:1.0 (default: none)",
+    )
     p.add_argument("--output", default="evaluation", help="output folder (default: evaluation)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     return p
@@ -51,6 +58,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from sb3_blocks.envs import make_env
     from sb3_blocks.evaluation import SUITES, EvaluationError, evaluate_suite, load_model, policy_for
     from sb3_blocks.evaluation.media import attention_maps, plot_attention
+    from sb3_blocks.training.config import parse_overrides
 
     if args.suite:
         envs = [(label, env_id) for label, env_id, _, _ in SUITES[args.suite]]
@@ -59,6 +67,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         envs = [(env_id, env_id) for env_id in args.env]
         paper = None
     try:
+        env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
         rows = evaluate_suite(
             args.model,
             envs,
@@ -71,18 +80,19 @@ def main(argv: Optional[List[str]] = None) -> int:
             paper=paper,
             video_size=args.video_size,
             max_steps=args.max_steps,
+            env_kwargs=env_kwargs,
         )
         if args.attention:
             import numpy as np
 
             model = load_model(args.model, args.device)
             for label, env_id in envs:
-                env = make_env(env_id)
+                env = make_env(env_id, **env_kwargs)
                 maps = attention_maps(policy_for(model, env.observation_space), env, seed=args.seeds[0])
                 name = "".join(c if c.isalnum() else "_" for c in label)
                 np.savez(os.path.join(args.output, f"attention_{name}.npz"), attention=maps)
                 plot_attention(maps, os.path.join(args.output, f"attention_{name}.png"), title=label)
-    except (EvaluationError, ValueError) as error:
+    except (EvaluationError, ValueError, TypeError) as error:  # TypeError: an unknown env kwarg
         print(f"error: {str(error).splitlines()[0]}", file=sys.stderr)
         return 2
     width = max(len(r["label"]) for r in rows)

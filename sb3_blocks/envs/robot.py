@@ -109,6 +109,7 @@ class FetchBlocksBaseEnv(gym.Env):
         self.n_active = n_scene_blocks
         self.goal = np.zeros((n_scene_blocks, 3))
         self._renderer: Any = None
+        self._render_data: Optional[mujoco.MjData] = None
 
         goal_dim = 3 * self.n_slots + 3
         obs_spaces: Dict[str, spaces.Space] = {
@@ -302,7 +303,12 @@ class FetchBlocksBaseEnv(gym.Env):
     def _render_callback(self) -> None:
         """Move the goal markers to the goals (hidden markers stay transparent)."""
         self.model.site_pos[self._target_site[: self.n_active]] = self.goal[: self.n_active]
-        mujoco.mj_forward(self.model, self.data)
+        # Draw from a copy: mj_forward on the simulation's own data changes solver state that
+        # the next mj_step reads, so a rendered episode would differ from an unrendered one.
+        if self._render_data is None:
+            self._render_data = mujoco.MjData(self.model)
+        mujoco.mj_copyData(self._render_data, self.model, self.data)
+        mujoco.mj_forward(self.model, self._render_data)
 
     def render(self) -> Optional[np.ndarray]:
         """A frame (``rgb_array``: ``(height, width, 3)`` uint8) or a window (``human``).
@@ -315,7 +321,7 @@ class FetchBlocksBaseEnv(gym.Env):
             from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
 
             self._renderer = MujocoRenderer(
-                self.model, self.data, self._camera_config, width=self.width, height=self.height
+                self.model, self._render_data, self._camera_config, width=self.width, height=self.height
             )
         return self._renderer.render(self.render_mode)
 

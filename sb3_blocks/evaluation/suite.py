@@ -206,6 +206,7 @@ def evaluate_suite(
     paper: Optional[Dict[str, Tuple[Optional[float], Optional[float]]]] = None,
     video_size: int = 320,
     max_steps: Optional[int] = None,
+    env_kwargs: Optional[Dict[str, Any]] = None,
 ) -> List[Dict[str, Any]]:
     """Evaluate one model on ``env_ids`` (``(label, id)`` pairs); write ``results.md``,
     ``results.csv``, ``results.json`` and, with ``save_video``, ``<label>.mp4`` to ``output``.
@@ -221,6 +222,8 @@ def evaluate_suite(
     :param paper: optional ``{label: (mean, std)}`` to print beside ours
     :param video_size: width and height of video frames
     :param max_steps: cut episodes after this many steps (default: the env's limit, 50 N)
+    :param env_kwargs: constructor arguments of every evaluation env (e.g.
+        ``{"p_start_in_gripper": 1.0}``); recorded in ``results.json``
     :return: one summary dict per env
     """
     if episodes < 1 or not seeds:
@@ -229,9 +232,9 @@ def evaluate_suite(
     os.makedirs(output, exist_ok=True)
     rows = []
     for label, env_id in env_ids:
-        kwargs: Dict[str, Any] = {}
+        kwargs: Dict[str, Any] = dict(env_kwargs or {})
         if save_video:
-            kwargs = {"render_mode": "rgb_array", "width": video_size, "height": video_size}
+            kwargs.update(render_mode="rgb_array", width=video_size, height=video_size)
         env = make_env(env_id, **kwargs)
         policy = policy_for(model, env.observation_space)
         per_seed: Dict[int, List[Episode]] = {}
@@ -241,7 +244,7 @@ def evaluate_suite(
                 policy, env, episodes, 1000 * seed, deterministic, frames if save_video and i == 0 else None, max_steps
             )
         env.close()
-        row = {"label": label, "env": env_id, **summarise(per_seed)}
+        row = {"label": label, "env": env_id, "env_kwargs": dict(env_kwargs or {}), **summarise(per_seed)}
         if save_video and frames:
             from sb3_blocks.evaluation.media import write_video
 

@@ -272,6 +272,23 @@ def test_rendered_frame_has_the_requested_size_and_shows_the_scene(size):
     env.close()
 
 
+def test_rendering_does_not_change_the_episode():
+    """A recorded evaluation episode must be the episode that was evaluated."""
+    actions = np.random.default_rng(0).uniform(-1, 1, (40, 4))
+    finals = []
+    for render_mode in (None, "rgb_array"):
+        env = FetchBlockConstructionEnv(
+            n_blocks=2, p_start_in_gripper=1.0, render_mode=render_mode, width=32, height=32
+        )
+        obs, _ = env.reset(seed=3)
+        for action in actions:
+            obs, *_ = env.step(action)
+            env.render()
+        finals.append(obs["observation"])
+        env.close()
+    np.testing.assert_array_equal(finals[0], finals[1])
+
+
 def test_render_custom_size():
     env = gym.make(env_id(1), render_mode="rgb_array", width=64, height=48)
     env.reset(seed=0)

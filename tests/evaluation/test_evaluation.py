@@ -79,6 +79,21 @@ def test_table1_suite_writes_table_csv_json_and_videos(graph_model_path, tmp_pat
     assert "success" in capsys.readouterr().out
 
 
+def test_env_kwargs_reach_every_evaluation_env(graph_model_path, tmp_path, capsys):
+    out = tmp_path / "eval"
+    env_id = make(2, reward_type="Incremental").spec.id
+    common = ["--model", str(graph_model_path), "--env", env_id, "--episodes", "2", "--seeds", "0", "--max-steps", "3"]
+    # A 10 m threshold: every block is "placed", so even an untrained model succeeds.
+    assert evaluate_main([*common, "--env-kwargs", "distance_threshold:10.0", "--output", str(out)]) == 0
+    row = json.loads((out / "results.json").read_text())["results"][0]
+    assert row["success_rate"] == 1.0 and row["env_kwargs"] == {"distance_threshold": 10.0}
+    assert evaluate_main([*common, "--output", str(tmp_path / "plain")]) == 0
+    assert json.loads((tmp_path / "plain" / "results.json").read_text())["results"][0]["success_rate"] == 0.0
+    capsys.readouterr()
+    assert evaluate_main([*common, "--env-kwargs", "bogus:1", "--output", str(tmp_path / "bad")]) == 2
+    assert "bogus" in capsys.readouterr().err
+
+
 def test_two_block_model_runs_on_four_blocks(graph_model_path):
     model = load_model(str(graph_model_path))
     env = FetchBlockConstructionEnv(n_blocks=4, reward_type="Incremental", stack_only=True)
