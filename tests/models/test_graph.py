@@ -123,7 +123,7 @@ def test_running_normalizer_statistics_equal_those_of_all_rows_seen():
     before = norm.running_mean.clone()
     y = norm(x)
     assert torch.equal(norm.running_mean, before), "evaluation mode must not update the statistics"
-    expected = (x.double() - seen.mean(0)) / np.sqrt(seen.var(0))
+    expected = (x.double() - torch.from_numpy(seen.mean(0))) / torch.from_numpy(np.sqrt(seen.var(0)))
     torch.testing.assert_close(y, expected.float(), rtol=0, atol=1e-4)  # float32 inputs
 
 
