@@ -3,6 +3,7 @@
 from sb3_blocks.training.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
 from sb3_blocks.training.config import ConfigError
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, evaluate
+from sb3_blocks.training.her import MovedGoalHerReplayBuffer
 from sb3_blocks.training.trainer import TrainArgs, Trainer, train, transfer_state
 
 __all__ = [
@@ -10,6 +11,7 @@ __all__ = [
     "ConfigError",
     "Curriculum",
     "CurriculumCallback",
+    "MovedGoalHerReplayBuffer",
     "Stage",
     "TrainArgs",
     "Trainer",
