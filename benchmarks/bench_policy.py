@@ -38,7 +38,7 @@ import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import GraphSACPolicy
 
-VARIANTS = ("graph", "mlp", "graph-unfused", "graph-pyg", "graph-compile")
+VARIANTS = ("graph", "mlp", "graph-unfused", "graph-pyg", "graph-compile", "graph-norm")
 
 
 def _ints(text: str) -> List[int]:
@@ -55,6 +55,8 @@ def _variant_args(name: str) -> Dict:
         kwargs = dict(features_extractor_kwargs=dict(backend="pyg"))
     elif name == "graph-compile":
         kwargs = dict(compile_networks=True)
+    elif name == "graph-norm":  # the shipped hyperparams/sac.yml setting
+        kwargs = dict(features_extractor_kwargs=dict(normalize_input=True))
     elif name != "graph":
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
