@@ -229,10 +229,11 @@ def evaluate_suite(
     if episodes < 1 or not seeds:
         raise EvaluationError("need at least one episode and one seed")
     model = load_model(model_path, device)
+    env_kwargs = dict(env_kwargs or {})
     os.makedirs(output, exist_ok=True)
     rows = []
     for label, env_id in env_ids:
-        kwargs: Dict[str, Any] = dict(env_kwargs or {})
+        kwargs: Dict[str, Any] = dict(env_kwargs)
         if save_video:
             kwargs.update(render_mode="rgb_array", width=video_size, height=video_size)
         env = make_env(env_id, **kwargs)
@@ -244,7 +245,7 @@ def evaluate_suite(
                 policy, env, episodes, 1000 * seed, deterministic, frames if save_video and i == 0 else None, max_steps
             )
         env.close()
-        row = {"label": label, "env": env_id, "env_kwargs": dict(env_kwargs or {}), **summarise(per_seed)}
+        row = {"label": label, "env": env_id, "env_kwargs": env_kwargs, **summarise(per_seed)}
         if save_video and frames:
             from sb3_blocks.evaluation.media import write_video
 

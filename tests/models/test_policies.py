@@ -26,6 +26,7 @@ TINY = dict(
     net_arch=[16],
     features_extractor_kwargs=dict(embed_dim=16, n_rounds=2, heads=4),
 )
+TINY_NORMALIZED = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], normalize_input=True))
 HER_KWARGS = dict(n_sampled_goal=4, goal_selection_strategy="future")
 
 
@@ -190,11 +191,7 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path):
 
 
 def test_input_normalization_trains_saves_and_loads(tmp_path):
-    model = _her_model(
-        policy_kwargs=dict(
-            net_arch=[16], features_extractor_kwargs=dict(**TINY["features_extractor_kwargs"], normalize_input=True)
-        )
-    )
+    model = _her_model(policy_kwargs=TINY_NORMALIZED)
     actor_norm = model.actor.features_extractor.graph.normalizer
     critic_norm, target_norm = model.critic.graph.normalizer, model.critic_target.graph.normalizer
     assert actor_norm is not None and critic_norm is not None and target_norm is not None
@@ -221,11 +218,8 @@ def test_input_normalization_trains_saves_and_loads(tmp_path):
 
 def test_normalized_policy_is_permutation_invariant_and_fits_any_number_of_blocks(three_blocks):
     env, obs = three_blocks
-    kwargs = dict(
-        net_arch=[16], features_extractor_kwargs=dict(**TINY["features_extractor_kwargs"], normalize_input=True)
-    )
     torch.manual_seed(4)
-    policy = _policy(env, **kwargs)
+    policy = _policy(env, **TINY_NORMALIZED)
     policy.set_training_mode(True)
     policy.actor(obs)
     policy.critic(obs, torch.zeros(4, 4))  # gather statistics
@@ -236,7 +230,7 @@ def test_normalized_policy_is_permutation_invariant_and_fits_any_number_of_block
     torch.testing.assert_close(action, ref_action, rtol=0, atol=1e-5)
     torch.testing.assert_close(q[0], ref_q[0], rtol=0, atol=1e-5)
     big_env = FetchBlockConstructionEnv(n_blocks=5)
-    big = _policy(big_env, **kwargs)
+    big = _policy(big_env, **TINY_NORMALIZED)
     big.load_state_dict(policy.state_dict(), strict=True)
     big.set_training_mode(False)
     assert torch.equal(big.critic.graph.normalizer.running_mean, policy.critic.graph.normalizer.running_mean)
