@@ -15,17 +15,22 @@ Two modes:
   SB3's ``MultiInputPolicy`` MLP ``[256, 256, 256]`` timed in the same process as the
   baseline (``rate = sb3-mlp ms / variant ms``, > 1 means faster than it).
 * **learning** (``--learning``): each network trained on the first curriculum stage
-  (1 block, incremental reward) for a fixed env-step budget on several seeds, through
+  (1 block, stack False, Block1Only reward, as in ``hyperparams/curriculum/paper.yml``) for a
+  fixed env-step budget on several seeds, through
   :mod:`sb3_blocks.training.trainer` with ``hyperparams/sac.yml``'s entry (its
   ``policy_kwargs`` kept, ``features_extractor_kwargs.network`` added); one run folder per
   (network, seed) under ``--log-folder``, a learning-curve PNG per network
   (:func:`~sb3_blocks.evaluation.media.plot_runs`, mean and min-max over seeds), one PNG of
-  all networks' evaluation success rates against env steps, and a markdown table.
+  all networks' evaluation success rates against env steps, and a markdown table.  Runs go
+  seed by seed (every network on seed 0 first) and checkpoint every ``--save-freq`` steps;
+  started again with the same arguments, the benchmark skips the finished runs and continues
+  the interrupted one from its latest checkpoint, so it can be spread over several sessions
+  (``--report-only`` tabulates what is finished without training).
 
 Examples (the full benchmark, then smoke runs)::
 
     OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py
-    OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --learning --budget 100000 --seeds 0,1,2
+    OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --learning --budget 30000 --seeds 0,1,2
     OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --steps 2 --repeats 1 --n-blocks 1,3
     OMP_NUM_THREADS=1 python benchmarks/bench_ablation.py --learning --budget 300 --seeds 0 --eval-freq 200 \
         --eval-episodes 2 --hyperparams learning_starts:150 batch_size:32 -f /tmp/ablation_smoke
@@ -52,10 +57,17 @@ import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import NETWORKS, GraphSACPolicy
 
-#: The first stage of hyperparams/curriculum/paper.yml.
-FIRST_STAGE = (
-    "FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
-)
+
+def _first_stage() -> str:
+    """The env id of the first stage of ``hyperparams/curriculum/paper.yml``."""
+    from sb3_blocks.training.curriculum import Curriculum
+    from sb3_blocks.training.trainer import DEFAULT_CURRICULUM
+
+    return Curriculum.from_file(str(DEFAULT_CURRICULUM)).stages[0].env
+
+
+#: The first stage of hyperparams/curriculum/paper.yml (1 block, stack False, Block1Only).
+FIRST_STAGE = _first_stage()
 #: SB3's MLP policy, the in-process baseline of the timing mode.
 SB3_MLP = "sb3-mlp"
 
@@ -187,42 +199,91 @@ def _plot_all(results: Dict[str, List[Path]], output: Path, budget: int) -> None
     plt.close(fig)
 
 
+def _run_folder(root: Path) -> Path | None:
+    """The run under ``root`` (``root/sac/<env>_<k>``) to report or continue: a finished one
+    (``model.zip``) first, else the newest with a complete checkpoint; ``None`` if neither."""
+    from sb3_blocks.training.checkpoint import latest_checkpoint
+
+    runs = sorted((root / "sac").glob("*_*"), key=lambda p: p.stat().st_mtime) if (root / "sac").is_dir() else []
+    finished = [r for r in runs if (r / "model.zip").is_file()]
+    if finished:
+        return finished[-1]
+    resumable = [r for r in runs if latest_checkpoint(r) is not None]
+    return resumable[-1] if resumable else None
+
+
+def train_one(args: argparse.Namespace, network: str, seed: int, overrides: Dict[str, Any]) -> Path:
+    """Train (network, seed) to the budget, continuing an interrupted run from its latest
+    checkpoint and skipping a finished one, so that the benchmark can run across sessions."""
+    from sb3_blocks.training.trainer import TrainArgs, resume, start
+
+    root = Path(args.log_folder) / network / f"seed_{seed}"
+    found = _run_folder(root)
+    if found is not None and (found / "model.zip").is_file():
+        print(f"{network} seed {seed}: finished earlier, {found}", flush=True)
+        return found
+    if found is not None:
+        trainer = resume(TrainArgs(resume=str(found), device=args.device, verbose=args.verbose))
+    else:
+        trainer = start(
+            TrainArgs(
+                algo="sac",
+                env=FIRST_STAGE,
+                n_timesteps=args.budget,
+                log_folder=str(root),
+                seed=seed,
+                device=args.device,
+                conf_file=args.conf_file,
+                hyperparams={**overrides, "policy_kwargs": _policy_kwargs(network, args.conf_file)},
+                eval_freq=args.eval_freq,
+                eval_episodes=args.eval_episodes,
+                save_freq=args.save_freq,
+                keep_checkpoints=1,
+                verbose=args.verbose,
+            )
+        )
+    began = time.perf_counter()
+    run_dir = trainer.run()
+    print(f"{network} seed {seed}: {run_dir} ({time.perf_counter() - began:.0f} s in this piece)", flush=True)
+    return run_dir
+
+
+def _wall_s(run_dir: Path) -> float:
+    """Training wall time of a run, summed over its pieces (the monitor files' last ``t``)."""
+    total = 0.0
+    for monitor in sorted(run_dir.glob("monitor/*/*.monitor.csv")):
+        lines = monitor.read_text().strip().splitlines()
+        if len(lines) > 2:
+            total += float(lines[-1].split(",")[2])
+    return total
+
+
 def run_learning(args: argparse.Namespace) -> None:
     from sb3_blocks.evaluation.media import plot_runs
     from sb3_blocks.training.config import parse_overrides
-    from sb3_blocks.training.trainer import TrainArgs, start
 
     overrides = parse_overrides(args.hyperparams)
     out = Path(args.log_folder)
     out.mkdir(parents=True, exist_ok=True)
-    results: Dict[str, List[Path]] = {}
-    wall: Dict[str, List[float]] = {}
-    for network in args.networks:
-        policy_kwargs = _policy_kwargs(network, args.conf_file)
-        for seed in args.seeds:
-            train_args = TrainArgs(
-                algo="sac",
-                env=FIRST_STAGE,
-                n_timesteps=args.budget,
-                log_folder=str(out / network),
-                seed=seed,
-                device=args.device,
-                conf_file=args.conf_file,
-                hyperparams={**overrides, "policy_kwargs": policy_kwargs},
-                eval_freq=args.eval_freq,
-                eval_episodes=args.eval_episodes,
-                save_freq=0,
-                verbose=args.verbose,
-            )
-            began = time.perf_counter()
-            run_dir = start(train_args).run()
-            wall.setdefault(network, []).append(time.perf_counter() - began)
-            results.setdefault(network, []).append(run_dir)
-            print(f"{network} seed {seed}: {run_dir} ({wall[network][-1]:.0f} s)", flush=True)
+    results: Dict[str, List[Path]] = {network: [] for network in args.networks}
+    wall: Dict[str, List[float]] = {network: [] for network in args.networks}
+    # Seed-major order: an interrupted benchmark has every network on the first seeds.
+    for seed in args.seeds:
+        for network in args.networks:
+            if args.report_only:
+                run_dir = _run_folder(out / network / f"seed_{seed}")
+                if run_dir is None or not (run_dir / "model.zip").is_file():
+                    continue
+            else:
+                run_dir = train_one(args, network, seed, overrides)
+            results[network].append(run_dir)
+            wall[network].append(_wall_s(run_dir))
+    results = {network: runs for network, runs in results.items() if runs}
+    for network, runs in results.items():
         png = plot_runs(
-            [str(r) for r in results[network]],
+            [str(r) for r in runs],
             str(out / f"ablation_{network}.png"),
-            title=f"network={network}, {FIRST_STAGE.split('_')[1]}, seeds {','.join(map(str, args.seeds))}",
+            title=f"network={network}, {FIRST_STAGE.split('_')[1]}, {len(runs)} seed(s)",
         )
         print(f"  curves: {png}", flush=True)
     combined = out / "ablation_success.png"
@@ -240,6 +301,7 @@ def run_learning(args: argparse.Namespace) -> None:
         f"train success (last {args.window} ep.)",
         "steps to 90% eval",
         "wall s / run",
+        "seeds",
     ]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
@@ -251,6 +313,7 @@ def run_learning(args: argparse.Namespace) -> None:
             _fmt(s["train"]),
             _fmt(s["steps_to_90"], 0),
             _fmt(wall[network], 0),
+            str(len(results[network])),
         ]
         print("| " + " | ".join(cells) + " |")
     print(f"\nall networks: {combined}")
@@ -282,10 +345,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timing: timings per cell (median reported)")
     # learning
     parser.add_argument("--learning", action="store_true", help="learning curves instead of timings")
-    parser.add_argument("--budget", type=int, default=100_000, help="learning: env steps per run")
+    parser.add_argument("--budget", type=int, default=30_000, help="learning: env steps per run")
     parser.add_argument("--seeds", type=_ints, default=[0, 1, 2], help="learning: comma-separated seeds")
     parser.add_argument("--eval-freq", type=int, default=5000, help="learning: env steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=50, help="learning: episodes per evaluation")
+    parser.add_argument(
+        "--save-freq", type=int, default=5000, help="learning: env steps between checkpoints (for resuming)"
+    )
+    parser.add_argument(
+        "--report-only", action="store_true", help="learning: table and plots of the finished runs, no training"
+    )
     parser.add_argument("--window", type=int, default=100, help="learning: training episodes in the table's rate")
     parser.add_argument("--conf-file", default=None, help="learning: hyperparameter file (default hyperparams/sac.yml)")
     parser.add_argument(

@@ -7,10 +7,12 @@ the cost of a step does not depend on the data), and times ``model.train(gradien
 batch_size=B)`` (replay sampling included, for every variant alike).  Variants:
 
 * ``graph``: :class:`~sb3_blocks.models.GraphSACPolicy` with its defaults (dense backend,
-  critics fused);
-* ``mlp``: ``"MultiInputPolicy"`` with ``net_arch=[256, 256, 256]``;
+  critics fused, fused Adam);
+* ``mlp``: ``"MultiInputPolicy"`` with ``net_arch=[256, 256, 256]`` (SB3's defaults: per-tensor Adam);
 * optional: ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
-  ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up).
+  ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up),
+  ``graph-norm`` (``normalize_input=True``), ``graph-adam`` (``fused=False``: PyTorch's
+  per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam).
 
 It prints a markdown table (ms per gradient step, and each variant's rate relative to the
 MLP: ``mlp ms / variant ms``, so > 1 means faster than the MLP) and the latency of one
@@ -38,7 +40,7 @@ import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import GraphSACPolicy
 
-VARIANTS = ("graph", "mlp", "graph-unfused", "graph-pyg", "graph-compile", "graph-norm")
+VARIANTS = ("graph", "mlp", "graph-unfused", "graph-pyg", "graph-compile", "graph-norm", "graph-adam", "mlp-fused")
 
 
 def _ints(text: str) -> List[int]:
@@ -46,8 +48,11 @@ def _ints(text: str) -> List[int]:
 
 
 def _variant_args(name: str) -> Dict:
-    if name == "mlp":
-        return dict(policy="MultiInputPolicy", policy_kwargs=dict(net_arch=[256, 256, 256]))
+    if name in ("mlp", "mlp-fused"):
+        kwargs = dict(net_arch=[256, 256, 256])
+        if name == "mlp-fused":
+            kwargs["optimizer_kwargs"] = dict(fused=True)
+        return dict(policy="MultiInputPolicy", policy_kwargs=kwargs)
     kwargs: Dict = {}
     if name == "graph-unfused":
         kwargs = dict(fuse_critics=False)
@@ -57,6 +62,8 @@ def _variant_args(name: str) -> Dict:
         kwargs = dict(compile_networks=True)
     elif name == "graph-norm":  # the shipped hyperparams/sac.yml setting
         kwargs = dict(features_extractor_kwargs=dict(normalize_input=True))
+    elif name == "graph-adam":  # PyTorch's per-tensor CPU Adam instead of the policy's fused default
+        kwargs = dict(optimizer_kwargs=dict(fused=False))
     elif name != "graph":
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
@@ -105,6 +112,17 @@ def time_train(model: SAC, batch: int, steps: int, warmup: int, repeats: int) ->
     return statistics.median(times)
 
 
+def count_flops(model: SAC, batch: int) -> float:
+    """GFLOP of one gradient step as torch counts them (matrix products: mm, bmm, addmm, ...;
+    elementwise work is not counted), after one untimed step."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model.train(gradient_steps=1, batch_size=batch)
+    with FlopCounterMode(display=False) as counter:
+        model.train(gradient_steps=1, batch_size=batch)
+    return counter.get_total_flops() / 1e9
+
+
 def time_predict(model: SAC, n_blocks: int, calls: int) -> float:
     """Median milliseconds of one deterministic ``predict`` on a single observation."""
     env = FetchBlockConstructionEnv(n_blocks=n_blocks)
@@ -131,6 +149,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--flops", action="store_true", help="also count each variant's matmul GFLOP per gradient step")
     args = parser.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -138,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for name in variants:
         _variant_args(name)  # fail early on a typo
     buffer_size = max(args.batch)
-    rows, latency = [], []
+    rows, latency, flops = [], [], []
     for n_blocks in args.n_blocks:
         models = {name: make_model(name, n_blocks, buffer_size, args.device, args.seed) for name in variants}
         for batch in args.batch:
@@ -148,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         latency.append(
             (n_blocks, {name: time_predict(models[name], n_blocks, args.predict_calls) for name in variants})
         )
+        if args.flops:
+            flops.append((n_blocks, {name: count_flops(models[name], args.batch[0]) for name in variants}))
 
     print(
         f"\ntorch {torch.__version__}, {torch.get_num_threads()} thread(s), device {args.device}; "
@@ -170,6 +191,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     print("|" + "---|" * (len(variants) + 1))
     for n_blocks, ms in latency:
         print(f"| {n_blocks} | " + " | ".join(f"{ms[v]:.3f}" for v in variants) + " |")
+    if flops:
+        print(f"\nMatmul GFLOP per gradient step at batch {args.batch[0]} (torch's FlopCounterMode)\n")
+        print("| N | " + " | ".join(variants) + " |")
+        print("|" + "---|" * (len(variants) + 1))
+        for n_blocks, gflop in flops:
+            print(f"| {n_blocks} | " + " | ".join(f"{gflop[v]:.3f}" for v in variants) + " |")
 
 
 if __name__ == "__main__":

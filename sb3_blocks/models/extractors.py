@@ -263,9 +263,15 @@ def gatv2_attention(
     :param mask: ``(B, N)`` bool of the real nodes (others send nothing), or ``None``
     :param negative_slope: LeakyReLU slope (>= 0)
     :return: ``(K, B, N, H C)``, heads concatenated, without output bias
+
+    With one node (``N = 1``, e.g. the first curriculum stage) every softmax is over one
+    score, so :math:`\alpha = 1` and :math:`o = x^l` exactly: that is returned without
+    computing the scores (``att`` then gets no gradient, which is exactly zero anyway).
     """
     if negative_slope < 0:
         raise ValueError(f"negative_slope must be >= 0, got {negative_slope}")
+    if x_l.shape[2] == 1:
+        return x_l
     if torch.compiler.is_compiling():
         return _gatv2_attention_autograd(x_l, x_r, att, mask, float(negative_slope))
     return _GATv2Attention.apply(x_l, x_r, att, mask, float(negative_slope))
@@ -412,7 +418,9 @@ class DensePooling(nn.Module):
       (a gate bias would cancel in the softmax, so there is none);
     * ``"mean"``, ``"max"``, ``"sum"`` over the real nodes.
 
-    A sample without any real node pools to zeros (never NaN).
+    A sample without any real node pools to zeros (never NaN).  With one node slot
+    (``N = 1``) attention pooling's weight is exactly 1 and is not computed (the gate
+    then gets no gradient, which is exactly zero anyway).
 
     :param channels: node size ``F`` (also the output size)
     :param pooling: ``"attention"``, ``"mean"``, ``"max"`` or ``"sum"``
@@ -444,6 +452,8 @@ class DensePooling(nn.Module):
             h = h.unsqueeze(0)
         if self.pooling == "attention":
             assert self.gate is not None and self.value is not None
+            if h.shape[2] == 1:  # softmax over one node: beta = 1
+                return self.value(h[:, :, 0] if mask is None else h[:, :, 0] * mask[None, :, :1].to(h.dtype))
             gate = self.gate(h)  # (K, B, N, 1)
             if mask is not None:
                 m = mask[None, :, :, None]  # (1, B, N, 1)

@@ -203,6 +203,32 @@ class GraphContinuousCritic(BaseModel):
         return self.q_networks[0](nodes, mask)[0]
 
 
+#: torch has fused (single-kernel) Adam / AdamW steps on CPU as well as CUDA from 2.4 on.
+FUSED_ADAM = tuple(int(v) for v in torch.__version__.split("+")[0].split(".")[:2]) >= (2, 4)
+
+
+def default_optimizer_kwargs(
+    optimizer_class: Type[torch.optim.Optimizer], optimizer_kwargs: Optional[Dict[str, Any]]
+) -> Dict[str, Any]:
+    """``optimizer_kwargs`` with ``fused=True`` added for Adam and AdamW when the caller set
+    neither ``fused`` nor ``foreach`` and torch has fused CPU kernels (>= 2.4).
+
+    PyTorch's CPU default is one small update per parameter tensor, and the graph networks
+    have many small tensors: the fused step makes a SAC gradient step ~15% faster here
+    (``benchmarks/bench_policy.py``, variant ``graph-adam``).  The result is the same
+    update up to float rounding; pass ``fused=False`` (or ``foreach=...``) to opt out.
+
+    :param optimizer_class: the policy's optimizer class
+    :param optimizer_kwargs: the caller's keyword arguments (``None``: none)
+    :return: a new dict; the caller's is not modified
+    """
+    kwargs = dict(optimizer_kwargs or {})
+    adam = isinstance(optimizer_class, type) and issubclass(optimizer_class, (torch.optim.Adam, torch.optim.AdamW))
+    if adam and FUSED_ADAM and "fused" not in kwargs and "foreach" not in kwargs:
+        kwargs["fused"] = True
+    return kwargs
+
+
 class GraphSACPolicy(SACPolicy):
     r"""SAC policy with a relational actor and relational critics (seed 000, Table 2).
 
@@ -232,7 +258,8 @@ class GraphSACPolicy(SACPolicy):
     :param features_extractor_kwargs: its keyword arguments
     :param normalize_images: unused (no images)
     :param optimizer_class: optimizer (Adam)
-    :param optimizer_kwargs: optimizer keyword arguments
+    :param optimizer_kwargs: optimizer keyword arguments; for Adam / AdamW without
+        ``fused`` or ``foreach``, ``fused=True`` is added (see :func:`default_optimizer_kwargs`)
     :param n_critics: number of critics (2), each its own network
     :param share_features_extractor: must be False (see :class:`GraphContinuousCritic`)
     :param critic_graph_kwargs: graph-network keyword arguments of the critics (default: the
@@ -303,7 +330,7 @@ class GraphSACPolicy(SACPolicy):
             features_extractor_kwargs=features_extractor_kwargs,
             normalize_images=normalize_images,
             optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
+            optimizer_kwargs=default_optimizer_kwargs(optimizer_class, optimizer_kwargs),
             n_critics=n_critics,
             share_features_extractor=False,
         )
@@ -367,10 +394,12 @@ class GraphSAC(SAC):
 GraphPolicy = GraphSACPolicy
 
 __all__ = [
+    "FUSED_ADAM",
     "GRAPH_KWARGS",
     "GraphContinuousCritic",
     "GraphPolicy",
     "GraphQNetwork",
     "GraphSAC",
     "GraphSACPolicy",
+    "default_optimizer_kwargs",
 ]

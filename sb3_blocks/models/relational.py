@@ -290,7 +290,8 @@ class SelfAttentionBlock(_ResetMixin, nn.Module):
         if mask is not None:
             bias = torch.zeros(batch, n, dtype=h.dtype, device=h.device).masked_fill(~mask, MASK_FILL)
             bias = bias[None, :, None, None, :].expand(k, batch, 1, 1, n).reshape(k * batch, 1, 1, n)
-        att = F.scaled_dot_product_attention(query, key, value, attn_mask=bias)  # (K B, H, N, C)
+        # (K B, H, N, C); with one node the softmax over one key is 1: the output is the value.
+        att = value if n == 1 else F.scaled_dot_product_attention(query, key, value, attn_mask=bias)
         att = att.transpose(1, 2).reshape(k, batch, n, d)
         h = self.norm1(h + self.out(att))
         h = self.norm2(h + self.ff2(self.act(self.ff1(h))))

@@ -21,7 +21,7 @@ from sb3_blocks.models import (
     block_slots,
     complete_edge_index,
 )
-from sb3_blocks.models.extractors import _gatv2_attention_autograd, gatv2_attention
+from sb3_blocks.models.extractors import MASK_FILL, _gatv2_attention_autograd, _GATv2Attention, gatv2_attention
 
 torch.set_num_threads(1)
 
@@ -278,6 +278,33 @@ def test_attention_backward_is_exact():
     )
     with pytest.raises(ValueError, match="negative_slope"):
         gatv2_attention(x_l, x_r, att, None, -0.1)
+
+
+def test_one_node_attention_is_the_identity_and_equals_the_full_computation():
+    torch.manual_seed(5)
+    x_l, x_r = torch.randn(2, 6, 1, 8, requires_grad=True), torch.randn(2, 6, 1, 8, requires_grad=True)
+    att = torch.randn(2, 2, 4, requires_grad=True)
+    short = gatv2_attention(x_l, x_r, att, None, 0.2)
+    assert short is x_l  # no scores computed
+    full = _GATv2Attention.apply(x_l, x_r, att, None, 0.2)
+    torch.testing.assert_close(short, full, rtol=0, atol=0)
+    grad_att = torch.autograd.grad(full.square().sum(), att)[0]
+    assert torch.count_nonzero(grad_att) == 0  # the gradient the shortcut leaves out is zero
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_one_node_attention_pooling_equals_the_softmax_formula(masked):
+    torch.manual_seed(6)
+    pool = DensePooling(8, "attention", n_ensemble=2)
+    with torch.no_grad():
+        pool.value.bias.normal_()
+    h = torch.randn(2, 5, 1, 8)
+    mask = torch.tensor([[True], [False], [True], [True], [False]]) if masked else None
+    m = torch.ones(5, 1, dtype=torch.bool) if mask is None else mask
+    gate = pool.gate(h).masked_fill(~m[None, :, :, None], MASK_FILL)
+    beta = torch.softmax(gate, dim=2)  # all ones
+    expected = pool.value((beta * h * m[None, :, :, None]).sum(dim=2))
+    torch.testing.assert_close(pool(h, mask), expected, rtol=1e-6, atol=1e-6)
 
 
 # ---------------------------------------------------------------------------- pooling

@@ -11,6 +11,7 @@ from stable_baselines3 import SAC, HerReplayBuffer
 import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import GraphContinuousCritic, GraphFeaturesExtractor, GraphSAC, GraphSACPolicy
+from sb3_blocks.models.policies import FUSED_ADAM, default_optimizer_kwargs
 from tests.models.helpers import (
     _assert_every_parameter_gets_a_gradient,
     _observations,
@@ -58,6 +59,33 @@ def test_structure_and_defaults(three_blocks):
     q1, q2 = policy.critic(obs, actions)
     assert q1.shape == q2.shape == (4, 1)
     assert torch.equal(policy.critic.q1_forward(obs, actions), q1)
+
+
+@pytest.mark.skipif(not FUSED_ADAM, reason="fused CPU Adam needs torch >= 2.4")
+def test_adam_is_fused_unless_the_caller_chose(three_blocks):
+    env, obs = three_blocks
+    fused = _policy(env, **TINY)
+    for optimizer in (fused.actor.optimizer, fused.critic.optimizer):
+        assert isinstance(optimizer, torch.optim.Adam) and optimizer.defaults["fused"] is True
+    assert fused.optimizer_kwargs == {"fused": True}  # saved with the model as such
+    for kwargs in ({"fused": False}, {"foreach": True}):
+        chosen = _policy(env, optimizer_kwargs=dict(kwargs), **TINY)
+        assert chosen.optimizer_kwargs == kwargs and chosen.critic.optimizer.defaults["fused"] in (None, False)
+    sgd = _policy(env, optimizer_class=torch.optim.SGD, optimizer_kwargs=dict(momentum=0.9), **TINY)
+    assert sgd.optimizer_kwargs == {"momentum": 0.9}
+    caller = {"weight_decay": 0.0}
+    default_optimizer_kwargs(torch.optim.AdamW, caller)
+    assert caller == {"weight_decay": 0.0}  # the caller's dict is not modified
+    # The fused step is Adam's update: one step of each from the same weights agrees.
+    plain = _policy(env, optimizer_kwargs=dict(fused=False), **TINY)
+    plain.load_state_dict(fused.state_dict())
+    for policy in (fused, plain):
+        q1, q2 = policy.critic(obs, policy.actor(obs, deterministic=True).detach())
+        policy.critic.optimizer.zero_grad()
+        (q1.square().mean() + q2.square().mean()).backward()
+        policy.critic.optimizer.step()
+    for p, q in zip(fused.critic.parameters(), plain.critic.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
 
 
 def test_initial_policy_has_zero_mean_and_unit_variance(three_blocks):

@@ -224,6 +224,29 @@ def test_samples_without_real_nodes_give_finite_values(network):
     assert torch.all(x.grad[0, ~mask] == 0)  # padded nodes reach nothing
 
 
+@pytest.mark.parametrize("network", RELATIONAL)
+def test_one_node_equals_one_real_node_among_padding(network):
+    """N = 1 takes single-node shortcuts (a softmax over one entry is 1); the general path,
+    one real node next to padded ones, gives the same outputs and input gradients."""
+    kwargs = {k: v for k, v in _graph_kwargs(network).items() if k != "network"}
+    torch.manual_seed(7)
+    gnn = make_graph_network(12, network=network, n_nodes=3, n_ensemble=2, **kwargs)
+    with torch.no_grad():  # non-zero biases, so that a dropped term would show
+        for name, value in gnn.named_parameters():
+            if name.endswith("bias"):
+                value.normal_()
+    one = torch.randn(1, 6, 1, 12, requires_grad=True)
+    padded = torch.cat([one.detach(), torch.randn(1, 6, 2, 12)], dim=2).requires_grad_(True)
+    mask = torch.zeros(6, 3, dtype=torch.bool)
+    mask[:, 0] = True
+    out_one, out_padded = gnn(one), gnn(padded, mask)
+    torch.testing.assert_close(out_one, out_padded, rtol=1e-5, atol=1e-5)
+    target = torch.randn_like(out_one)
+    (out_one * target).sum().backward()
+    (out_padded * target).sum().backward()
+    torch.testing.assert_close(one.grad[:, :, 0], padded.grad[:, :, 0], rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.parametrize("network", NETWORKS)
 def test_ensemble_members_are_independent_networks(network):
     """Member k of a K = 2 network equals a single network with member k's weights."""
