@@ -7,6 +7,7 @@ Without ``--env`` or ``--curriculum`` it runs seed 000's curriculum
     python -m sb3_blocks.train --eval-freq 5000 -params batch_size:512 learning_rate:5e-4 \\
       --env FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     python -m sb3_blocks.train --resume logs/sac/paper_1 -n 100000   # 100k more steps
+    python -m sb3_blocks.train -i models/first_stage/model.zip --start-stage 1   # on from stage 2
 """
 
 from __future__ import annotations
@@ -69,6 +70,20 @@ def parser() -> argparse.ArgumentParser:
         "--curriculum", default=None, help="curriculum YAML file (default: hyperparams/curriculum/paper.yml)"
     )
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    p.add_argument(
+        "-i",
+        "--trained-agent",
+        default=None,
+        metavar="MODEL_ZIP",
+        help="start a new run from a saved model (weights, optimizers, alpha; not its replay buffer "
+        "nor its step count), e.g. models/first_stage/model.zip",
+    )
+    p.add_argument(
+        "--start-stage",
+        type=int,
+        default=0,
+        help="curriculum stage to begin with (0-based; default 0), e.g. 1 to go on from a trained first stage",
+    )
     p.add_argument("--save-video", action="store_true", help="write an mp4 per finished stage to RUN_DIR/videos")
     p.add_argument("--verbose", type=int, default=1, help="0 quiet, 1 progress lines (default), 2 SB3 output")
     p.add_argument(

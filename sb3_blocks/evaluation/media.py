@@ -78,7 +78,7 @@ def load_run_curves(run_dir: str) -> Dict[str, Any]:
         "eval_steps": np.asarray([e["step"] for e in evaluations]),
         "eval_success": np.asarray([e["success_rate"] for e in evaluations]),
         "eval_return": np.asarray([e["mean_reward"] for e in evaluations]),
-        "stages": [(s["started_at_step"], s.get("name", "")) for s in history],
+        "stages": [(s["started_at_step"], s.get("name", "")) for s in history if s.get("started_at_step") is not None],
     }
 
 

@@ -26,6 +26,7 @@ from typing import Any, Callable, Dict, List, Optional, Type
 import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import get_device
@@ -73,6 +74,11 @@ class TrainArgs:
     :param progress: show a progress bar
     :param curriculum: curriculum file; default (no ``env``) ``hyperparams/curriculum/paper.yml``
     :param resume: a run folder to continue
+    :param trained_agent: a saved model (``.zip``) whose policy, optimizers and alpha the new
+        run starts from (rl-zoo3's ``-i``); its replay buffer and step count are not taken
+        over: the run counts its own steps from 0
+    :param start_stage: index of the curriculum stage the run begins with (the earlier ones
+        are recorded as skipped in the stage history)
     :param save_video: write an mp4 of the deterministic policy at each stage end
     :param verbose: 0 quiet, 1 progress lines, 2 SB3 debug
     """
@@ -95,6 +101,8 @@ class TrainArgs:
     progress: bool = False
     curriculum: Optional[str] = None
     resume: Optional[str] = None
+    trained_agent: Optional[str] = None
+    start_stage: int = 0
     save_video: bool = False
     verbose: int = 1
 
@@ -429,6 +437,42 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
     return curriculum
 
 
+def _trained_agent_path(path: Optional[str]) -> Optional[Path]:
+    """The model file of ``-i`` (SB3's ``load`` also accepts it without ``.zip``)."""
+    if path is None:
+        return None
+    for candidate in (Path(path), Path(f"{path}.zip")):
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"trained agent not found: {path} (give a model .zip, e.g. RUN_DIR/model.zip)")
+
+
+def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> None:
+    """Load the saved model at ``path`` into ``model``: policy (target networks and running
+    statistics included), optimizer states and alpha; the step counters restart at 0 and the
+    replay buffer stays empty.  A model for another number of blocks fits as long as the
+    policy's parameters do not depend on it (the graph policy)."""
+    # Only the networks are wanted: a one-slot plain buffer instead of the saved one (HER's
+    # needs an env, and the run's env may have another number of blocks).
+    no_buffer = dict(replay_buffer_class=DictReplayBuffer, replay_buffer_kwargs={}, buffer_size=1)
+    try:
+        source = algo_class.load(path, device=device, custom_objects=no_buffer)
+    except Exception as error:
+        first = str(error).splitlines()[0] if str(error) else ""
+        raise ConfigError(
+            f"cannot load trained agent {path} as {algo_class.__name__}: {type(error).__name__}: {first}"
+        ) from error
+    try:
+        transfer_state(source, model)
+    except (RuntimeError, AttributeError, KeyError, ValueError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise ConfigError(
+            f"trained agent {path} does not fit this run's policy (policy class, policy_kwargs or, for a "
+            f"policy that is not N-independent, the number of blocks differ): {type(error).__name__}: {first}"
+        ) from error
+    model.num_timesteps = model._n_updates = model._episode_num = 0
+
+
 def start(args: TrainArgs) -> Trainer:
     """Validate everything, then create the run folder and the model."""
     algos = algorithms()
@@ -438,8 +482,18 @@ def start(args: TrainArgs) -> Trainer:
     algo_class = algos[args.algo]
     conf_file = args.conf_file or str(HYPERPARAMS_DIR / f"{args.algo}.yml")
     data = load_file(conf_file)
-    first_env = args.env or Curriculum.from_file(args.curriculum or str(DEFAULT_CURRICULUM)).stages[0].env
-    hyperparams = _split_hyperparams(args, select_entry(data, first_env, conf_file), algo_class)
+    stages = (
+        [args.env]
+        if args.env
+        else [s.env for s in Curriculum.from_file(args.curriculum or str(DEFAULT_CURRICULUM)).stages]
+    )
+    if not 0 <= args.start_stage < len(stages):
+        raise ConfigError(
+            f"--start-stage {args.start_stage} is out of range: the curriculum has {len(stages)} stage(s), "
+            f"0 to {len(stages) - 1}"
+        )
+    trained_agent = _trained_agent_path(args.trained_agent)
+    hyperparams = _split_hyperparams(args, select_entry(data, stages[args.start_stage], conf_file), algo_class)
     resolved = resolve(hyperparams, algo_class)
     n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else resolved.pop("n_timesteps", 100_000))
     resolved.pop("n_timesteps", None)
@@ -455,13 +509,29 @@ def start(args: TrainArgs) -> Trainer:
     name = curriculum.stages[0].env if args.env else Path(args.curriculum or DEFAULT_CURRICULUM).stem
     run_dir = next_run_dir(args.log_folder, args.algo, name)
 
-    trainer = Trainer(args, run_dir, algo_class, resolved, curriculum, n_envs, n_timesteps)
+    skipped: List[Dict[str, Any]] = [
+        {
+            "stage": index,
+            "name": stage.name,
+            "env": stage.env,
+            "started_at_step": None,
+            "completed_at_step": None,
+            "success_rate": None,
+            "evaluations": [],
+            "skipped": True,
+        }
+        for index, stage in enumerate(curriculum.stages[: args.start_stage])
+    ]
+    state = {"stage": args.start_stage, "history": skipped}
+    trainer = Trainer(args, run_dir, algo_class, resolved, curriculum, n_envs, n_timesteps, state)
     # A fresh folder of our own: if building the envs or the model fails, remove it again.
     run_dir.mkdir(parents=True, exist_ok=False)
     try:
         trainer._open_envs()
         assert trainer.env is not None
         trainer.model = trainer.new_model(trainer.env)
+        if trained_agent is not None:
+            start_from(trainer.model, trained_agent, algo_class, args.device)
     except Exception:
         trainer.close()
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -480,6 +550,8 @@ def start(args: TrainArgs) -> Trainer:
         "eval_env_kwargs": plain(eval_env_kwargs),
         "save_freq": args.save_freq,
         "keep_checkpoints": args.keep_checkpoints,
+        "trained_agent": None if trained_agent is None else str(trained_agent),
+        "start_stage": args.start_stage,
     }
     with open(run_dir / "config.yml", "w") as file:
         yaml.safe_dump(config, file, sort_keys=False)

@@ -96,6 +96,8 @@ def test_help_documents_every_flag(capsys):
         "--progress",
         "--curriculum",
         "--resume",
+        "--trained-agent",
+        "--start-stage",
         "--save-video",
     ):
         assert flag in text, flag
@@ -252,6 +254,8 @@ def digest(folder: Path):
         (["--curriculum", "missing.yml"], "curriculum file not found"),
         (["--resume", "no/such/run"], "resume folder not found"),
         (["--env", ENV1, "--curriculum", "x.yml"], "either --env or --curriculum"),
+        (["--env", ENV1, "-i", "missing.zip"], "trained agent not found: missing.zip"),
+        (["--env", ENV1, "--start-stage", "1"], "--start-stage 1 is out of range: the curriculum has 1 stage(s)"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
@@ -336,6 +340,54 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
     np.testing.assert_allclose(
         resumed.predict(obs, deterministic=True)[0], trainer.model.predict(obs, deterministic=True)[0], atol=1e-6
     )
+
+
+def test_trained_agent_starts_a_later_stage_with_its_networks_optimizers_and_alpha(tmp_path):
+    """-i MODEL --start-stage 1: a 1-block graph agent goes on with the 2-block stage of a
+    curriculum in a new run that counts its own steps; stage 0 is recorded as skipped."""
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)
+    first = ["-f", str(tmp_path / "first"), "-conf", str(conf), "--verbose", "0", "--env", ENV1, "-n", "250"]
+    assert main([*first, "--eval-freq", "1000"]) == 0
+    agent = next((tmp_path / "first" / "sac").iterdir()) / "model.zip"
+    source = SAC.load(agent, env=make(1, reward_type="Incremental"))
+    stages = [{"name": "one", "env": ENV1}, {"name": "two", "env": ENV2}]
+    curriculum = write_curriculum(tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=1000)
+    trainer = start(
+        TrainArgs(
+            curriculum=str(curriculum),
+            n_timesteps=200,
+            conf_file=str(conf),
+            log_folder=str(tmp_path / "logs"),
+            trained_agent=str(agent.with_suffix("")),  # as SB3's load, with or without .zip
+            start_stage=1,
+            verbose=0,
+            save_freq=0,
+        )
+    )
+    model = trainer.model
+    assert trainer.stage == 1 and model.observation_space["observation"].shape == (40,)
+    assert model.num_timesteps == 0 and model.replay_buffer.size() == 0
+    assert_same(snapshot(source), snapshot(model))
+    run = trainer.run()
+    assert trainer.model.num_timesteps == 200
+    history = yaml.safe_load((run / "stage_history.json").read_text())
+    assert history[0]["skipped"] is True and history[0]["started_at_step"] is None
+    assert history[1]["name"] == "two" and history[1]["started_at_step"] == 0
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["trained_agent"] == str(agent) and config["start_stage"] == 1
+    assert ckpt.read_state(ckpt.latest_checkpoint(run))["stage"] == 1
+
+
+def test_trained_agent_that_does_not_fit_is_one_line_and_leaves_nothing(tmp_path, capsys):
+    assert main(cli_args(tmp_path, "--env", ENV1, "-n", "200", "--eval-freq", "1000")) == 0
+    agent = only_run(tmp_path) / "model.zip"  # an MLP policy for 1 block
+    before = digest(tmp_path / "logs")
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)
+    argv = ["-f", str(tmp_path / "logs"), "-conf", str(conf), "--env", ENV1, "-i", str(agent)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: trained agent {agent} does not fit this run's policy"), err
+    assert digest(tmp_path / "logs") == before  # no half-made run folder
 
 
 def test_parallel_envs_and_video(tmp_path):
