@@ -4,11 +4,13 @@
 # without the gripper-away +1.  With that term, HER's relabelled goals (mostly "the block
 # stays where it is", achieved by doing nothing) pay +1 for moving the gripper away; two
 # first-stage runs here (70k and 90k steps) ended with a policy that drives the gripper
-# off the table whatever the goal (BENCHMARKS.md; whether Block1Only cures it is being
-# measured).  Stages are not padded: each N trains at its own cost and the graph policy
-# (N-independent) moves to the next stage with its weights, target critics, optimizers and
-# alpha, on a fresh replay buffer.  To carry the buffer over instead, pad every stage to
-# one observation space with `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
+# off the table whatever the goal (BENCHMARKS.md).  Block1Only alone did not cure that;
+# with it and hyperparams/sac.yml's input normalisation and start distribution, the first
+# stage passed at 190k steps (models/first_stage/).  Stages are not padded: each N trains
+# at its own cost and the graph policy (N-independent) moves to the next stage with its
+# weights, target critics, optimizers and alpha, on a fresh replay buffer.  To carry the
+# buffer over instead, pad every stage to one observation space with
+# `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
 threshold: 0.9
 eval_episodes: 20
 eval_freq: 10000

@@ -1,0 +1,54 @@
+"""The models committed in models/ load and do what models/README.md says of them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+import yaml
+
+import sb3_blocks  # noqa: F401  (registers the environments)
+from sb3_blocks.evaluation.suite import load_model, policy_for, run_episodes
+from sb3_blocks.training.config import evaluate_string
+
+torch.set_num_threads(1)
+
+ROOT = Path(__file__).resolve().parents[1]
+FIRST_STAGE = (
+    "FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
+)
+
+
+def test_first_stage_model_places_the_block_from_the_table():
+    """models/first_stage passed the stage (0.94 on the curriculum's 100 episodes; 0.86 on
+    300 fresh ones): on 20 fixed fresh episodes it places the block in most of them."""
+    model = load_model(str(ROOT / "models" / "first_stage" / "model.zip"))
+    assert model.num_timesteps == 190_000
+    env = gym.make(FIRST_STAGE)
+    episodes = run_episodes(model.policy, env, n_episodes=20, seed=100)
+    rate = float(np.mean([e.success for e in episodes]))
+    assert rate >= 0.7, f"models/first_stage succeeded in {rate:.2f} of 20 episodes (0.86 expected)"
+    history = yaml.safe_load((ROOT / "models" / "first_stage" / "stage_history.json").read_text())
+    assert history[0]["completed_at_step"] == 190_000 and history[0]["success_rate"] >= 0.9
+
+
+def _value(entry):
+    """A config value as the trainer resolves it (``"dict(...)"`` strings evaluated)."""
+    return evaluate_string(entry) if isinstance(entry, str) and entry.startswith("dict(") else entry
+
+
+def test_first_stage_model_was_trained_with_the_shipped_config_and_runs_on_more_blocks():
+    config = yaml.safe_load((ROOT / "models" / "first_stage" / "config.yml").read_text())
+    shipped = yaml.safe_load((ROOT / "hyperparams" / "sac.yml").read_text())["default"]
+    for key in ("policy", "learning_rate", "batch_size", "gamma", "tau", "policy_kwargs", "replay_buffer_kwargs"):
+        trained, ours = (_value(config["hyperparams"][key]), _value(shipped[key]))
+        assert trained == ours, f"models/first_stage was trained with {key}={trained!r}, sac.yml has {ours!r}"
+    assert config["env_kwargs"] == shipped["env_kwargs"]
+    model = load_model(str(ROOT / "models" / "first_stage" / "model.zip"))
+    env = gym.make(FIRST_STAGE.replace("1Blocks", "3Blocks"))
+    policy = policy_for(model, env.observation_space)  # the graph policy fits 3 blocks
+    obs, _ = env.reset(seed=0)
+    action, _ = policy.predict(obs, deterministic=True)
+    assert action.shape == (4,) and np.all(np.abs(action) <= 1)
