@@ -25,7 +25,9 @@ Two modes:
   seed by seed (every network on seed 0 first) and checkpoint every ``--save-freq`` steps;
   started again with the same arguments, the benchmark skips the finished runs and continues
   the interrupted one from its latest checkpoint, so it can be spread over several sessions
-  (``--report-only`` tabulates what is finished without training).
+  (``--report-only`` tabulates what is finished without training).  Several processes
+  may share one ``--log-folder`` (e.g. one per core, ``--seeds 0`` and ``--seeds 1,2``): a
+  run being trained by a live process is skipped by the others.
 
 Examples (the full benchmark, then smoke runs)::
 
@@ -212,16 +214,63 @@ def _run_folder(root: Path) -> Path | None:
     return resumable[-1] if resumable else None
 
 
-def train_one(args: argparse.Namespace, network: str, seed: int, overrides: Dict[str, Any]) -> Path:
+def train_one(args: argparse.Namespace, network: str, seed: int, overrides: Dict[str, Any]) -> Path | None:
     """Train (network, seed) to the budget, continuing an interrupted run from its latest
-    checkpoint and skipping a finished one, so that the benchmark can run across sessions."""
-    from sb3_blocks.training.trainer import TrainArgs, resume, start
+    checkpoint and skipping a finished one, so that the benchmark can run across sessions;
+    None when another live process is training it."""
 
     root = Path(args.log_folder) / network / f"seed_{seed}"
     found = _run_folder(root)
     if found is not None and (found / "model.zip").is_file():
         print(f"{network} seed {seed}: finished earlier, {found}", flush=True)
         return found
+    owner = _claim(root)
+    if owner is not None:
+        print(f"{network} seed {seed}: being trained by process {owner}, skipped here", flush=True)
+        return None
+    try:
+        return _train(args, network, seed, overrides, root, found)
+    finally:
+        (root / LOCK).unlink(missing_ok=True)
+
+
+#: Marks a (network, seed) folder as being trained, with the pid of the process doing it.
+LOCK = ".training.pid"
+
+
+def _claim(root: Path) -> int | None:
+    """Take ``root`` for this process; the pid of a live process that has it, else None
+    (several benchmark processes can then share one ``--log-folder``)."""
+    root.mkdir(parents=True, exist_ok=True)
+    lock = root / LOCK
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            text = lock.read_text().strip()
+            pid = int(text) if text.isdigit() else 0
+            try:
+                if pid > 0:
+                    os.kill(pid, 0)
+                    return pid
+            except ProcessLookupError:
+                pass
+            except PermissionError:
+                return pid
+            lock.unlink(missing_ok=True)  # left by a process that died
+            continue
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        return None
+    raise RuntimeError(f"could not take {lock}")
+
+
+def _train(
+    args: argparse.Namespace, network: str, seed: int, overrides: Dict[str, Any], root: Path, found: Path | None
+) -> Path:
+    """Continue ``found`` (an interrupted run), or start a run of ``network`` under ``root``."""
+    from sb3_blocks.training.trainer import TrainArgs, resume, start
+
     if found is not None:
         trainer = resume(TrainArgs(resume=str(found), device=args.device, verbose=args.verbose))
     else:
@@ -276,6 +325,8 @@ def run_learning(args: argparse.Namespace) -> None:
                     continue
             else:
                 run_dir = train_one(args, network, seed, overrides)
+                if run_dir is None:
+                    continue
             results[network].append(run_dir)
             wall[network].append(_wall_s(run_dir))
     results = {network: runs for network, runs in results.items() if runs}
