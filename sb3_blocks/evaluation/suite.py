@@ -32,6 +32,7 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_blocks.envs import EnvId, format_env_id, make_env
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.scene import TABLE_HALF_SIZE, TABLE_POS
+from sb3_blocks.training.checkpoint import load_networks
 from sb3_blocks.training.config import algorithms
 
 #: z of the table top.
@@ -79,16 +80,10 @@ def load_model(path: str, device: str = "cpu") -> BaseAlgorithm:
 
     The zip does not name its algorithm: SAC is tried first, then the others."""
     model_path = resolve_model_path(path)
-    overrides: Dict[str, Any] = {
-        "replay_buffer_class": None,
-        "replay_buffer_kwargs": {},
-        "buffer_size": 1,
-        "learning_starts": 0,
-    }
     errors = []
     for name, algo in algorithms().items():
         try:
-            return algo.load(model_path, device=device, custom_objects=overrides)
+            return load_networks(algo, model_path, device)
         except Exception as error:  # not this algorithm's zip (or not a zip): try the next one
             errors.append(f"{name}: {str(error).splitlines()[0] if str(error) else type(error).__name__}")
     raise EvaluationError(f"cannot load {model_path} as an SB3 model ({'; '.join(errors)})")

@@ -23,8 +23,9 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Type
 
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 MODEL_FILE = "model.zip"
@@ -186,3 +187,20 @@ def read_state(path: Path) -> Dict[str, Any]:
     """The run state stored in checkpoint ``path``."""
     with open(Path(path) / STATE_FILE) as file:
         return json.load(file)
+
+
+#: ``custom_objects`` for ``load``: the saved model's networks without its replay buffer
+#: (a one-slot buffer of SB3's default class instead; HER's would need an env, and the
+#: caller's env may have another number of blocks).
+WITHOUT_BUFFER: Dict[str, Any] = {
+    "replay_buffer_class": None,
+    "replay_buffer_kwargs": {},
+    "buffer_size": 1,
+    "learning_starts": 0,
+}
+
+
+def load_networks(algo_class: Type[BaseAlgorithm], path: Path, device: str = "cpu") -> BaseAlgorithm:
+    """``algo_class.load(path)`` without an env and without allocating its replay buffer:
+    policy, optimizers and alpha, for evaluation or to start another run from."""
+    return algo_class.load(path, device=device, custom_objects=WITHOUT_BUFFER)

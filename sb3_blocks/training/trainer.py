@@ -26,7 +26,6 @@ from typing import Any, Callable, Dict, List, Optional, Type
 import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import get_device
@@ -452,11 +451,8 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     statistics included), optimizer states and alpha; the step counters restart at 0 and the
     replay buffer stays empty.  A model for another number of blocks fits as long as the
     policy's parameters do not depend on it (the graph policy)."""
-    # Only the networks are wanted: a one-slot plain buffer instead of the saved one (HER's
-    # needs an env, and the run's env may have another number of blocks).
-    no_buffer = dict(replay_buffer_class=DictReplayBuffer, replay_buffer_kwargs={}, buffer_size=1)
     try:
-        source = algo_class.load(path, device=device, custom_objects=no_buffer)
+        source = ckpt.load_networks(algo_class, path, device)
     except Exception as error:
         first = str(error).splitlines()[0] if str(error) else ""
         raise ConfigError(
