@@ -25,7 +25,11 @@ Two modes:
   seed by seed (every network on seed 0 first) and checkpoint every ``--save-freq`` steps;
   started again with the same arguments, the benchmark skips the finished runs and continues
   the interrupted one from its latest checkpoint, so it can be spread over several sessions
-  (``--report-only`` tabulates what is finished without training).  Several processes
+  (``--report-only`` tabulates what is finished without training).  ``--export DIR`` copies
+  the few small files of each finished run that the report reads (monitor logs, stage
+  history, config) into ``DIR/<network>/seed_<S>/``, marked finished, so that the report
+  can be made again from ``DIR`` (``--report-only -f DIR``) when the run folders, with
+  their models, checkpoints and replay buffers, are gone.  Several processes
   may share one ``--log-folder`` (e.g. one per core, ``--seeds 0`` and ``--seeds 1,2``): a
   run being trained by a live process is skipped by the others.
 
@@ -43,6 +47,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Sequence
@@ -201,13 +206,22 @@ def _plot_all(results: Dict[str, List[Path]], output: Path, budget: int) -> None
     plt.close(fig)
 
 
+#: Marks an exported copy of a finished run (see :func:`export_run`).
+FINISHED = "finished.json"
+
+
+def _finished(run: Path) -> bool:
+    return (run / "model.zip").is_file() or (run / FINISHED).is_file()
+
+
 def _run_folder(root: Path) -> Path | None:
     """The run under ``root`` (``root/sac/<env>_<k>``) to report or continue: a finished one
-    (``model.zip``) first, else the newest with a complete checkpoint; ``None`` if neither."""
+    (``model.zip``, or an exported copy) first, else the newest with a complete checkpoint;
+    ``None`` if neither."""
     from sb3_blocks.training.checkpoint import latest_checkpoint
 
     runs = sorted((root / "sac").glob("*_*"), key=lambda p: p.stat().st_mtime) if (root / "sac").is_dir() else []
-    finished = [r for r in runs if (r / "model.zip").is_file()]
+    finished = [r for r in runs if _finished(r)]
     if finished:
         return finished[-1]
     resumable = [r for r in runs if latest_checkpoint(r) is not None]
@@ -221,7 +235,7 @@ def train_one(args: argparse.Namespace, network: str, seed: int, overrides: Dict
 
     root = Path(args.log_folder) / network / f"seed_{seed}"
     found = _run_folder(root)
-    if found is not None and (found / "model.zip").is_file():
+    if found is not None and _finished(found):
         print(f"{network} seed {seed}: finished earlier, {found}", flush=True)
         return found
     owner = _claim(root)
@@ -297,6 +311,29 @@ def _train(
     return run_dir
 
 
+def export_run(run_dir: Path, network: str, seed: int, export: Path) -> Path:
+    """Copy what the report reads of the finished ``run_dir`` (monitor logs, stage history,
+    config) to ``export/<network>/seed_<seed>/sac/<run name>/`` with a :data:`FINISHED`
+    marker; the copy is written next to its place and renamed into it, so an interrupted
+    export leaves the previous one whole.  Returns the copy."""
+    if run_dir.resolve().is_relative_to(export.resolve()):
+        return run_dir  # already the exported copy
+    target = export / network / f"seed_{seed}" / "sac" / run_dir.name
+    staging = target.with_name(target.name + ".partial")
+    shutil.rmtree(staging, ignore_errors=True)
+    shutil.copytree(run_dir / "monitor", staging / "monitor")
+    for name in ("stage_history.json", "config.yml"):
+        if (run_dir / name).is_file():
+            shutil.copy2(run_dir / name, staging / name)
+    (staging / FINISHED).write_text(
+        json.dumps({"network": network, "seed": seed, "source": str(run_dir), "wall_s": _wall_s(run_dir)}, indent=1)
+    )
+    if target.exists():
+        shutil.rmtree(target)
+    staging.rename(target)
+    return target
+
+
 def _wall_s(run_dir: Path) -> float:
     """Training wall time of a run, summed over its pieces (the monitor files' last ``t``)."""
     total = 0.0
@@ -321,12 +358,14 @@ def run_learning(args: argparse.Namespace) -> None:
         for network in args.networks:
             if args.report_only:
                 run_dir = _run_folder(out / network / f"seed_{seed}")
-                if run_dir is None or not (run_dir / "model.zip").is_file():
+                if run_dir is None or not _finished(run_dir):
                     continue
             else:
                 run_dir = train_one(args, network, seed, overrides)
                 if run_dir is None:
                     continue
+            if args.export:
+                print(f"  exported: {export_run(run_dir, network, seed, Path(args.export))}", flush=True)
             results[network].append(run_dir)
             wall[network].append(_wall_s(run_dir))
     results = {network: runs for network, runs in results.items() if runs}
@@ -405,6 +444,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     parser.add_argument(
         "--report-only", action="store_true", help="learning: table and plots of the finished runs, no training"
+    )
+    parser.add_argument(
+        "--export",
+        default=None,
+        metavar="DIR",
+        help="learning: copy each finished run's curves (monitor, stage history, config) to DIR for a later report",
     )
     parser.add_argument("--window", type=int, default=100, help="learning: training episodes in the table's rate")
     parser.add_argument("--conf-file", default=None, help="learning: hyperparameter file (default hyperparams/sac.yml)")
