@@ -17,8 +17,8 @@ Two modes:
 * **learning** (``--learning``): each network trained on the first curriculum stage
   (1 block, stack False, Block1Only reward, as in ``hyperparams/curriculum/paper.yml``) for a
   fixed env-step budget on several seeds, through
-  :mod:`sb3_blocks.training.trainer` with ``hyperparams/sac.yml``'s entry (its
-  ``policy_kwargs`` kept, ``features_extractor_kwargs.network`` added); one run folder per
+  :mod:`sb3_blocks.training.trainer` with ``hyperparams/sac.yml``'s entry and the network
+  set as the train CLI's ``--network`` does (its other ``policy_kwargs`` kept); one run folder per
   (network, seed) under ``--log-folder``, a learning-curve PNG per network
   (:func:`~sb3_blocks.evaluation.media.plot_runs`, mean and min-max over seeds), one PNG of
   all networks' evaluation success rates against env steps, and a markdown table.  Runs go
@@ -139,19 +139,6 @@ def run_timing(args: argparse.Namespace) -> None:
 
 
 # ---------------------------------------------------------------------------- learning
-def _policy_kwargs(network: str, conf_file: str | None) -> Dict[str, Any]:
-    """The config entry's ``policy_kwargs`` with ``features_extractor_kwargs.network`` set."""
-    from sb3_blocks.training.config import evaluate_string, load_file, select_entry
-    from sb3_blocks.training.trainer import HYPERPARAMS_DIR
-
-    path = conf_file or str(HYPERPARAMS_DIR / "sac.yml")
-    entry = select_entry(load_file(path), FIRST_STAGE, path)
-    kwargs = entry.get("policy_kwargs") or {}
-    kwargs = dict(evaluate_string(kwargs) if isinstance(kwargs, str) else kwargs)
-    kwargs["features_extractor_kwargs"] = {**(kwargs.get("features_extractor_kwargs") or {}), "network": network}
-    return kwargs
-
-
 def _summary(run_dirs: Sequence[Path], window: int) -> Dict[str, Any]:
     from sb3_blocks.evaluation.media import load_run_curves
 
@@ -297,7 +284,8 @@ def _train(
                 seed=seed,
                 device=args.device,
                 conf_file=args.conf_file,
-                hyperparams={**overrides, "policy_kwargs": _policy_kwargs(network, args.conf_file)},
+                hyperparams=overrides,
+                network=network,
                 eval_freq=args.eval_freq,
                 eval_episodes=args.eval_episodes,
                 save_freq=args.save_freq,
@@ -459,7 +447,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         nargs="+",
         default=[],
         metavar="KEY:VALUE",
-        help="learning: overrides of the config entry for every run (not policy_kwargs), e.g. learning_starts:100",
+        help="learning: overrides of the config entry for every run, e.g. learning_starts:100",
     )
     parser.add_argument("-f", "--log-folder", default="logs/ablation", help="learning: where the runs go")
     parser.add_argument("--verbose", type=int, default=0, help="learning: trainer verbosity")

@@ -48,6 +48,12 @@ def parser() -> argparse.ArgumentParser:
         help='override config entries, e.g. learning_rate:3e-4 policy_kwargs:"dict(net_arch=[64])"',
     )
     p.add_argument(
+        "--network",
+        default=None,
+        help="relational core of the graph policy's actor and critics: gatv2 (the config's default), deepset, "
+        "mhsa, graph_network or mlp (the config's other policy_kwargs are kept)",
+    )
+    p.add_argument(
         "--env-kwargs",
         nargs="+",
         default=[],

@@ -90,6 +90,12 @@ def parser() -> argparse.ArgumentParser:
         help="fixed overrides of the base entry, e.g. buffer_size:100000",
     )
     p.add_argument(
+        "--network",
+        default=None,
+        help="relational core to tune (gatv2, deepset, mhsa, graph_network, mlp; default: the base entry's); "
+        "only the graph settings it takes are sampled",
+    )
+    p.add_argument(
         "--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="training env constructor arguments"
     )
     p.add_argument(

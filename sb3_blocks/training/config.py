@@ -26,6 +26,7 @@ import importlib
 import importlib.util
 import inspect
 import os
+import warnings
 from typing import Any, Dict, Iterable, Mapping, Optional, Type
 
 import yaml
@@ -169,6 +170,73 @@ def parse_overrides(items: Optional[Iterable[str]], what: str = "hyperparameter"
         if not sep or not key:
             raise ConfigError(f"{what} override {item!r} must look like key:value")
         out[key] = evaluate_string(value)
+    return out
+
+
+#: Extractor keyword arguments of every relational core (not the core's own).
+EXTRACTOR_KWARGS = frozenset({"network", "normalize_input"})
+
+
+def _policy_kwargs(hyperparams: Mapping[str, Any]) -> Dict[str, Any]:
+    policy_kwargs = hyperparams.get("policy_kwargs") or {}
+    if isinstance(policy_kwargs, str):
+        policy_kwargs = evaluate_string(policy_kwargs)
+    if not isinstance(policy_kwargs, dict):
+        raise ConfigError(f"policy_kwargs must be a dict, got {policy_kwargs!r}")
+    return policy_kwargs
+
+
+def network_of(hyperparams: Mapping[str, Any]) -> str:
+    """The relational core a config entry's graph policy uses (``gatv2`` unless its
+    ``policy_kwargs.features_extractor_kwargs`` names another)."""
+    extractor_kwargs = _policy_kwargs(hyperparams).get("features_extractor_kwargs") or {}
+    return str(extractor_kwargs.get("network", "gatv2"))
+
+
+def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict[str, Any]:
+    """A copy of ``hyperparams`` whose graph policy uses the relational core ``network``
+    (``policy_kwargs.features_extractor_kwargs.network``, for the actor and the critics),
+    the other ``policy_kwargs`` kept; an unchanged copy when ``network`` is None.
+
+    :param hyperparams: a config entry (``policy_kwargs`` a dict or a ``"dict(...)"`` string)
+    :param network: one of :data:`sb3_blocks.models.NETWORKS`, or None
+    :raises ConfigError: for an unknown name, or a policy without our graph extractor
+    :warns UserWarning: naming the entry's extractor settings that ``network`` does not take,
+        which are dropped
+    """
+    if network is None:
+        return dict(hyperparams)
+    from sb3_blocks.models import NETWORKS, GraphFeaturesExtractor, GraphSACPolicy, network_kwargs
+
+    if network not in NETWORKS:
+        raise ConfigError(f"unknown network {network!r}; valid: {', '.join(NETWORKS)}")
+    out = dict(hyperparams)
+    policy_kwargs = _policy_kwargs(out)
+    named = out.get("policy", "MultiInputPolicy")
+    policy = GraphSACPolicy if named == "GraphPolicy" else resolve_object(named, "policy")
+    graph_policy = isinstance(policy, type) and issubclass(policy, GraphSACPolicy)
+    extractor = resolve_object(policy_kwargs.get("features_extractor_class"), "features_extractor_class")
+    if not graph_policy and not (isinstance(extractor, type) and issubclass(extractor, GraphFeaturesExtractor)):
+        raise ConfigError(
+            f"network {network!r} needs the graph policy: set policy: GraphPolicy, or "
+            "policy_kwargs features_extractor_class=GraphFeaturesExtractor (the entry has "
+            f"policy {named!r})"
+        )
+    extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+    # Settings of the entry's core that the new one does not take (e.g. GATv2's heads for
+    # DeepSet) are dropped, with a warning that names them.
+    accepted = set(network_kwargs(network)) | EXTRACTOR_KWARGS
+    dropped = {key: value for key, value in extractor_kwargs.items() if key not in accepted}
+    if dropped:
+        warnings.warn(
+            f"network {network!r} does not take "
+            + ", ".join(f"{key}={value!r}" for key, value in dropped.items())
+            + " (features_extractor_kwargs of the config entry): dropped",
+            stacklevel=2,
+        )
+    extractor_kwargs = {key: value for key, value in extractor_kwargs.items() if key not in dropped}
+    extractor_kwargs["network"] = network
+    out["policy_kwargs"] = {**policy_kwargs, "features_extractor_kwargs": extractor_kwargs}
     return out
 
 

@@ -39,9 +39,11 @@ from sb3_blocks.training.config import (
     algorithms,
     check_keys,
     load_file,
+    network_of,
     plain,
     resolve,
     select_entry,
+    with_network,
 )
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, record_video
 
@@ -63,6 +65,10 @@ class TrainArgs:
     :param device: ``auto``, ``cpu`` or ``cuda``
     :param conf_file: hyperparameter file (YAML or Python); default ``hyperparams/<algo>.yml``
     :param hyperparams: overrides of the config entry
+    :param network: relational core of the graph policy (``gatv2``, ``deepset``, ``mhsa``,
+        ``graph_network``, ``mlp``; see :mod:`sb3_blocks.models`), set in the entry's
+        ``policy_kwargs.features_extractor_kwargs`` with its other ``policy_kwargs`` kept;
+        default: the entry's
     :param env_kwargs: overrides of the training envs' constructor arguments
     :param n_envs: parallel training envs (``SubprocVecEnv`` above 1)
     :param eval_freq: env steps between evaluations (default: the curriculum's)
@@ -90,6 +96,7 @@ class TrainArgs:
     device: str = "auto"
     conf_file: Optional[str] = None
     hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    network: Optional[str] = None
     env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     n_envs: Optional[int] = None
     eval_freq: Optional[int] = None
@@ -412,7 +419,7 @@ class Trainer:
 
 
 def _split_hyperparams(args: TrainArgs, entry: Dict[str, Any], algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:
-    hyperparams = {**entry, **args.hyperparams}
+    hyperparams = with_network({**entry, **args.hyperparams}, args.network)
     check_keys(hyperparams, algo_class)
     return hyperparams
 
@@ -577,6 +584,11 @@ def resume(args: TrainArgs) -> Trainer:
         raise ConfigError(f"{run_dir} was trained on {config.get('env') or 'a curriculum'}, not {args.env}")
     if args.algo and args.algo != config["algo"]:
         raise ConfigError(f"{run_dir} was trained with {config['algo']}, not {args.algo}")
+    if args.network is not None and args.network != network_of(config["hyperparams"]):
+        raise ConfigError(
+            f"{run_dir} was trained with network {network_of(config['hyperparams'])}, not {args.network} "
+            "(a resumed run keeps its network)"
+        )
     algo_class = algorithms()[config["algo"]]
     path = ckpt.latest_checkpoint(run_dir)
     if path is None:

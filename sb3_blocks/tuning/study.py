@@ -23,7 +23,7 @@ NaN error from torch during ``learn``) is marked pruned with the reason in its
 worker processes on one machine (``--n-jobs`` or several ``python -m sb3_blocks.tune``
 processes); any SQLAlchemy URL (``postgresql://user:password@host/db``) for workers on
 several machines sharing one study.  Studies resume: the same name and storage continue the
-same study, which must have been created for the same algorithm, env, budget, number of
+same study, which must have been created for the same algorithm, env, network, budget, number of
 evaluations and search space.
 """
 
@@ -54,9 +54,11 @@ from sb3_blocks.training.config import (
     algorithms,
     evaluate_string,
     load_file,
+    network_of,
     plain,
     resolve,
     select_entry,
+    with_network,
 )
 from sb3_blocks.tuning import samplers
 from sb3_blocks.tuning.samplers import SearchSpace
@@ -67,7 +69,7 @@ JOURNAL_FILE = "study.journal"
 BEST_FILE = "best_hyperparams.yml"
 TRIALS_FILE = "trials.csv"
 #: Study attributes that must match when a study is resumed.
-STUDY_KEYS = ("algo", "target", "n_timesteps", "n_evaluations", "space")
+STUDY_KEYS = ("algo", "target", "network", "n_timesteps", "n_evaluations", "space")
 #: Tries to open a database whose tables another worker may be creating at the same moment.
 RDB_ATTEMPTS = 5
 
@@ -103,6 +105,8 @@ class TuneArgs:
     :param conf_file: base hyperparameter file (default ``hyperparams/<algo>.yml``)
     :param curriculum: tune over a curriculum file instead of one env
     :param hyperparams: fixed overrides of the config entry (as ``-params`` of the train CLI)
+    :param network: relational core of the graph policy (as ``--network`` of the train CLI);
+        default: the base entry's
     :param env_kwargs: training env constructor arguments
     :param space: a search-space file (see :mod:`sb3_blocks.tuning.samplers`)
     :param device: ``auto``, ``cpu`` or ``cuda``
@@ -128,6 +132,7 @@ class TuneArgs:
     conf_file: Optional[str] = None
     curriculum: Optional[str] = None
     hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    network: Optional[str] = None
     env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     space: Optional[str] = None
     device: str = "auto"
@@ -181,7 +186,7 @@ class Base:
             assert args.curriculum is not None
             target, name = Curriculum.from_file(args.curriculum).stages[0].env, Path(args.curriculum).stem
         conf_file = args.conf_file or str(HYPERPARAMS_DIR / f"{args.algo}.yml")
-        raw = {**select_entry(load_file(conf_file), target, conf_file), **args.hyperparams}
+        raw = with_network({**select_entry(load_file(conf_file), target, conf_file), **args.hyperparams}, args.network)
         resolved = resolve(raw, algos[args.algo])
         n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else resolved.get("n_timesteps", 100_000))
         if n_timesteps < args.n_evaluations:
@@ -338,6 +343,7 @@ def study_attributes(args: TuneArgs, base: Base) -> Dict[str, Any]:
     return {
         "algo": args.algo,
         "target": target,
+        "network": network_of(base.raw),
         "n_timesteps": base.n_timesteps,
         "n_evaluations": args.n_evaluations,
         "eval_episodes": args.eval_episodes,
@@ -352,7 +358,7 @@ def open_study(args: TuneArgs, base: Base, worker: int = 0) -> Any:
     :param base: the base configuration
     :param worker: index of the worker process (seeds the sampler)
     :raises ConfigError: if the storage cannot be opened or the study was made for another
-        algorithm, env, budget, number of evaluations or search space
+        algorithm, env, network, budget, number of evaluations or search space
     """
     import optuna
 
@@ -471,6 +477,7 @@ class Objective:
             device=self.args.device,
             conf_file=self.base.conf_file,
             hyperparams=overrides,
+            network=self.args.network,
             env_kwargs=dict(self.args.env_kwargs),
             eval_freq=self.base.eval_freq,
             eval_episodes=self.args.eval_episodes,

@@ -10,9 +10,11 @@ from sb3_blocks.training.config import (
     check_keys,
     evaluate_string,
     load_file,
+    network_of,
     parse_overrides,
     resolve,
     select_entry,
+    with_network,
 )
 from sb3_blocks.training.trainer import HYPERPARAMS_DIR
 
@@ -90,3 +92,44 @@ def test_missing_file_and_bad_policy(tmp_path):
         resolve({"policy": "Graf"}, SAC)
     with pytest.raises(ConfigError, match="cannot import policy"):
         resolve({"policy": "no.such.Policy"}, SAC)
+
+
+def test_with_network_sets_the_core_and_keeps_the_other_policy_kwargs():
+    entry = select_entry(load_file(str(HYPERPARAMS_DIR / "sac.yml")), "any-env-id", "sac.yml")
+    assert network_of(entry) == "gatv2"
+    changed = with_network(entry, "deepset")
+    assert network_of(changed) == "deepset" and network_of(entry) == "gatv2"  # the entry is not modified
+    kwargs = changed["policy_kwargs"]
+    assert kwargs["net_arch"] == [64, 64, 64] and kwargs["optimizer_kwargs"] == {"fused": True}
+    assert kwargs["features_extractor_kwargs"] == {"normalize_input": True, "network": "deepset"}
+    assert {k: v for k, v in changed.items() if k != "policy_kwargs"} == {
+        k: v for k, v in entry.items() if k != "policy_kwargs"
+    }
+    assert with_network(entry, None) == entry
+    # MultiInputPolicy with our extractor (e.g. TD3) takes a network too.
+    td3 = {"policy": "MultiInputPolicy", "policy_kwargs": "dict(features_extractor_class=GraphFeaturesExtractor)"}
+    assert with_network(td3, "mhsa")["policy_kwargs"]["features_extractor_kwargs"] == {"network": "mhsa"}
+
+
+def test_with_network_drops_the_settings_the_new_core_does_not_take_and_says_so():
+    entry = {"policy": "GraphPolicy", "policy_kwargs": "dict(features_extractor_kwargs=dict(heads=2, embed_dim=32))"}
+    with pytest.warns(UserWarning, match=r"network 'deepset' does not take heads=2 .*: dropped"):
+        changed = with_network(entry, "deepset")
+    assert changed["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 32, "network": "deepset"}
+    # mhsa has heads: nothing is dropped.
+    kept = with_network(entry, "mhsa")["policy_kwargs"]["features_extractor_kwargs"]
+    assert kept == {"heads": 2, "embed_dim": 32, "network": "mhsa"}
+
+
+@pytest.mark.parametrize(
+    "entry, network, message",
+    [
+        ({"policy": "GraphPolicy"}, "gcn", "unknown network 'gcn'; valid: gatv2, deepset, mhsa, graph_network, mlp"),
+        ({"policy": "MultiInputPolicy"}, "deepset", "network 'deepset' needs the graph policy"),
+        ({}, "deepset", "needs the graph policy"),
+        ({"policy": "GraphPolicy", "policy_kwargs": "[16]"}, "deepset", "policy_kwargs must be a dict"),
+    ],
+)
+def test_with_network_errors(entry, network, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
+        with_network(entry, network)

@@ -99,6 +99,7 @@ def test_help_documents_every_flag(capsys):
         "--trained-agent",
         "--start-stage",
         "--save-video",
+        "--network",
     ):
         assert flag in text, flag
 
@@ -256,6 +257,8 @@ def digest(folder: Path):
         (["--env", ENV1, "--curriculum", "x.yml"], "either --env or --curriculum"),
         (["--env", ENV1, "-i", "missing.zip"], "trained agent not found: missing.zip"),
         (["--env", ENV1, "--start-stage", "1"], "--start-stage 1 is out of range: the curriculum has 1 stage(s)"),
+        (["--env", ENV1, "--network", "gcn"], "unknown network 'gcn'; valid: gatv2, deepset"),
+        (["--env", ENV1, "--network", "deepset"], "network 'deepset' needs the graph policy"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
@@ -340,6 +343,34 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
     np.testing.assert_allclose(
         resumed.predict(obs, deterministic=True)[0], trainer.model.predict(obs, deterministic=True)[0], atol=1e-6
     )
+
+
+def test_network_flag_trains_that_core_in_actor_and_critics_and_resume_keeps_it(tmp_path, capsys):
+    from sb3_blocks.models import DeepSetNetwork, DenseGraphNetwork
+
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY, n_timesteps=200)
+    argv = ["-f", str(tmp_path / "logs"), "-conf", str(conf), "--verbose", "0", "--env", ENV1, "--eval-freq", "1000"]
+    with pytest.warns(UserWarning, match="network 'deepset' does not take heads=2"):
+        assert main([*argv, "--network", "deepset"]) == 0
+    run = only_run(tmp_path)
+    config = yaml.safe_load((run / "config.yml").read_text())
+    # The config's other extractor settings are kept beside the network, GATv2's heads dropped.
+    assert config["hyperparams"]["policy_kwargs"]["features_extractor_kwargs"] == {
+        "embed_dim": 16,
+        "n_rounds": 1,
+        "network": "deepset",
+    }
+    model = SAC.load(run / "model.zip", env=make(1, reward_type="Incremental"))
+    assert model.actor.features_extractor.network == "deepset"
+    for net in (model.actor, model.critic, model.critic_target):
+        assert any(isinstance(m, DeepSetNetwork) for m in net.modules())
+        assert not any(isinstance(m, DenseGraphNetwork) for m in net.modules())  # no GATv2 left
+    before = digest(run)
+    assert main(["--resume", str(run), "--network", "mhsa", "-n", "100"]) == 2
+    assert "was trained with network deepset, not mhsa (a resumed run keeps its network)" in capsys.readouterr().err
+    assert digest(run) == before
+    assert main(["--resume", str(run), "--network", "deepset", "-n", "100", "--verbose", "0"]) == 0
+    assert SAC.load(run / "model.zip", env=make(1, reward_type="Incremental")).num_timesteps == 300
 
 
 def test_trained_agent_starts_a_later_stage_with_its_networks_optimizers_and_alpha(tmp_path):

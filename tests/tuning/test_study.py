@@ -22,7 +22,7 @@ from stable_baselines3 import SAC
 optuna = pytest.importorskip("optuna")
 
 from sb3_blocks.envs import make_env  # noqa: E402
-from sb3_blocks.models import GraphFeaturesExtractor, GraphSACPolicy  # noqa: E402
+from sb3_blocks.models import DeepSetNetwork, GraphFeaturesExtractor, GraphSACPolicy  # noqa: E402
 from sb3_blocks.train import main as train_main  # noqa: E402
 from sb3_blocks.training.config import evaluate_string, resolve  # noqa: E402
 from sb3_blocks.training.trainer import start  # noqa: E402
@@ -49,6 +49,18 @@ def load(folder, storage=None):
         optuna.storages.journal.JournalFileBackend(str(study_dir / "study.journal"))
     )
     return optuna.load_study(study_name=study_dir.name, storage=storage)
+
+
+def tiny_args(folder, args=None, **conf):
+    """TuneArgs of a tiny sweep on ENV1 (``write_files`` with ``conf``), study under ``folder/logs``."""
+    files = write_files(folder, **conf)
+    return TuneArgs(
+        env=ENV1,
+        conf_file=str(files["conf"]),
+        space=str(files["space"]),
+        log_folder=str(folder / "logs"),
+        **(args or {}),
+    )
 
 
 def read_csv(path):
@@ -115,14 +127,11 @@ def test_two_trial_sweep_writes_study_csv_and_a_best_entry_that_train_accepts(tm
 
 def test_a_trials_merged_policy_kwargs_keep_the_graph_extractor(tmp_path):
     # MultiInputPolicy + our extractor: what rl-zoo3's sampler would replace
-    files = write_files(
+    args = tiny_args(
         tmp_path,
         policy="MultiInputPolicy",
         policy_kwargs="dict(net_arch=[16], features_extractor_class=GraphFeaturesExtractor, "
         "features_extractor_kwargs=dict(embed_dim=32, heads=2, n_rounds=1, negative_slope=0.1))",
-    )
-    args = TuneArgs(
-        env=ENV1, conf_file=str(files["conf"]), space=str(files["space"]), log_folder=str(tmp_path / "logs")
     )
     base = Base.load(args)
     params = {"embed_dim": 16, "heads": 1, "n_rounds": 1, "layer_norm": False, "pooling": "mean", "batch_size": 16}
@@ -154,17 +163,9 @@ class PruneAll(optuna.pruners.BasePruner):
 
 
 def test_a_pruned_trial_stops_at_its_first_evaluation_with_a_reason(tmp_path):
-    files = write_files(tmp_path)
-    args = TuneArgs(
-        env=ENV1,
-        conf_file=str(files["conf"]),
-        space=str(files["space"]),
-        log_folder=str(tmp_path / "logs"),
-        n_timesteps=150,
-        n_evaluations=2,
-        eval_episodes=1,
-        device="cpu",
-        verbose=0,
+    args = tiny_args(
+        tmp_path,
+        args=dict(n_timesteps=150, n_evaluations=2, eval_episodes=1, device="cpu", verbose=0),
     )
     study = optuna.create_study(direction="maximize", pruner=PruneAll())
     study.optimize(Objective(args, Base.load(args), print), n_trials=1)
@@ -298,6 +299,7 @@ def test_split_trials():
         (["-params", "batchsize:16"], "unknown hyperparameter 'batchsize'"),
         (["--storage", "nosuchdb://x/y"], "cannot open storage nosuchdb://x/y"),
         (["--study-name", "a/b"], "must not contain path separators"),
+        (["--network", "gcn"], "unknown network 'gcn'"),
     ],
 )
 def test_bad_flags_give_one_error_line_and_exit_2(tmp_path, capsys, extra, message):
@@ -496,7 +498,7 @@ def test_help_names_every_flag(capsys):
     for flag in (
         "--env", "--algo", "--n-timesteps", "--n-trials", "--max-total-trials", "--n-jobs", "--sampler", "--pruner",
         "--n-startup-trials", "--n-evaluations", "--eval-episodes", "--storage", "--study-name", "--seed",
-        "--log-folder", "-conf", "--curriculum", "-params", "--space",
+        "--log-folder", "-conf", "--curriculum", "-params", "--space", "--network",
     ):  # fmt: skip
         assert flag in text, flag
 
@@ -512,3 +514,33 @@ def test_a_study_resumed_with_another_space_is_refused(tmp_path, capsys):
         "was created with another search space (batch_size, embed_dim, heads, n_rounds, n_sampled_goal, train_freq"
         in (capsys.readouterr().err)
     )
+
+
+def test_network_flag_tunes_that_core_and_a_resumed_study_keeps_it(tmp_path, capsys):
+    args = tiny_args(tmp_path, args=dict(network="deepset"))
+    with pytest.warns(
+        UserWarning, match=r"network 'deepset' does not take heads=2, negative_slope=0.1, backend='dense'"
+    ):
+        base = Base.load(args)
+    assert study_module.study_attributes(args, base)["network"] == "deepset"
+    # DeepSet has no heads: only what it takes is sampled, and a trial builds it with the
+    # base entry's other extractor settings.
+    params = {"embed_dim": 16, "n_rounds": 1, "batch_size": 16}
+    train_args = Objective(args, base, print).train_args(optuna.trial.FixedTrial(params), params)
+    assert train_args.network == "deepset"
+    trainer = start(train_args)
+    try:
+        policy = trainer.model.policy
+        assert policy.actor.features_extractor.network == "deepset"
+        assert any(isinstance(m, DeepSetNetwork) for m in policy.critic.modules())
+    finally:
+        trainer.close()
+    entry = best_entry(base, params)
+    assert "network='deepset'" in entry["policy_kwargs"] and "embed_dim=16" in entry["policy_kwargs"]
+    # GATv2's own settings in the base entry (heads, negative_slope, backend) do not go to DeepSet.
+    assert "heads" not in entry["policy_kwargs"] and "negative_slope" not in entry["policy_kwargs"]
+    # A study made for one network is not continued with another.
+    with pytest.warns(UserWarning, match="does not take"):
+        assert main(tune_argv(tmp_path, "--n-trials", "0", "--verbose", "0", "--network", "deepset")) == 0
+        assert main(tune_argv(tmp_path, "--n-trials", "0", "--network", "mhsa")) == 2
+    assert "was created with network='deepset', this sweep has network='mhsa'" in capsys.readouterr().err
