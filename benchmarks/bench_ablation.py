@@ -165,29 +165,50 @@ def _fmt(values: Sequence[float], digits: int = 2) -> str:
     return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
 
 
-def _plot_all(results: Dict[str, List[Path]], output: Path, budget: int) -> None:
-    """Evaluation success rate against env steps, one line (mean over seeds) per network."""
-    from sb3_blocks.evaluation.media import _pyplot, load_run_curves
+def _plot_all(results: Dict[str, List[Path]], output: Path, budget: int, window: int) -> None:
+    """One line (mean over seeds, min-max band) per network against env steps: the
+    evaluation success rate (deterministic, standard start) above, the training episodes'
+    success rate (stochastic policy, the config's training starts, ``window``-episode
+    moving average) below."""
+    from sb3_blocks.evaluation.media import _pyplot, _smooth, load_run_curves
 
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    grid = np.linspace(0, budget, 200)
     for network, run_dirs in results.items():
         curves = [load_run_curves(str(r)) for r in run_dirs]
-        curves = [c for c in curves if len(c["eval_steps"])]
+        curves = [c for c in curves if len(c["eval_steps"]) and len(c["steps"])]
         if not curves:
             continue
-        grid = np.unique(np.concatenate([c["eval_steps"] for c in curves]))
-        values = np.stack([np.interp(grid, c["eval_steps"], c["eval_success"]) for c in curves])
-        line = ax.plot(grid, values.mean(0), "o-", ms=3, label=f"{network} ({len(curves)} seed(s))")[0]
-        if len(curves) > 1:
-            ax.fill_between(grid, values.min(0), values.max(0), color=line.get_color(), alpha=0.15)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("evaluation success rate (deterministic)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlim(0, budget)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("first curriculum stage (1 block, stack False): relational core ablation", fontsize=9)
+        eval_grid = np.unique(np.concatenate([c["eval_steps"] for c in curves]))
+        panels = (
+            (axes[0], eval_grid, [np.interp(eval_grid, c["eval_steps"], c["eval_success"]) for c in curves], "o-"),
+            (
+                axes[1],
+                grid,
+                [
+                    np.interp(grid, c["steps"], _smooth(np.nan_to_num(c["successes"]), window), left=np.nan)
+                    for c in curves
+                ],
+                "-",
+            ),
+        )
+        color = None
+        for ax, x, rows, style in panels:
+            values = np.stack(rows)
+            line = ax.plot(x, values.mean(0), style, ms=3, color=color, label=f"{network} ({len(curves)} seed(s))")[0]
+            color = line.get_color()
+            if len(curves) > 1:
+                ax.fill_between(x, values.min(0), values.max(0), color=color, alpha=0.15)
+    axes[0].set_ylabel("evaluation success rate\n(deterministic, standard start)")
+    axes[1].set_ylabel(f"training success rate\n({window}-episode moving average)")
+    axes[1].set_xlabel("env steps")
+    for ax in axes:
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlim(0, budget)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[0].set_title("first curriculum stage (1 block, stack False): relational core ablation", fontsize=9)
     fig.tight_layout()
     fig.savefig(output, dpi=120)
     plt.close(fig)
@@ -365,7 +386,7 @@ def run_learning(args: argparse.Namespace) -> None:
         )
         print(f"  curves: {png}", flush=True)
     combined = out / "ablation_success.png"
-    _plot_all(results, combined, args.budget)
+    _plot_all(results, combined, args.budget, args.window)
 
     summary = {network: _summary(runs, args.window) for network, runs in results.items()}
     print(
