@@ -173,10 +173,6 @@ def parse_overrides(items: Optional[Iterable[str]], what: str = "hyperparameter"
     return out
 
 
-#: Extractor keyword arguments of every relational core (not the core's own).
-EXTRACTOR_KWARGS = frozenset({"network", "normalize_input"})
-
-
 def _policy_kwargs(hyperparams: Mapping[str, Any]) -> Dict[str, Any]:
     policy_kwargs = hyperparams.get("policy_kwargs") or {}
     if isinstance(policy_kwargs, str):
@@ -225,7 +221,10 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
     extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
     # Settings of the entry's core that the new one does not take (e.g. GATv2's heads for
     # DeepSet) are dropped, with a warning that names them.
-    accepted = set(network_kwargs(network)) | EXTRACTOR_KWARGS
+    # The extractor's own keywords (network, normalize_input, ...): its signature less GATv2's.
+    signature = inspect.signature(GraphFeaturesExtractor.__init__).parameters
+    own = {name for name, p in signature.items() if p.kind is p.POSITIONAL_OR_KEYWORD} - {"self", "observation_space"}
+    accepted = set(network_kwargs(network)) | (own - set(network_kwargs("gatv2")))
     dropped = {key: value for key, value in extractor_kwargs.items() if key not in accepted}
     if dropped:
         warnings.warn(

@@ -584,9 +584,10 @@ def resume(args: TrainArgs) -> Trainer:
         raise ConfigError(f"{run_dir} was trained on {config.get('env') or 'a curriculum'}, not {args.env}")
     if args.algo and args.algo != config["algo"]:
         raise ConfigError(f"{run_dir} was trained with {config['algo']}, not {args.algo}")
-    if args.network is not None and args.network != network_of(config["hyperparams"]):
+    trained_network = network_of(config["hyperparams"])
+    if args.network is not None and args.network != trained_network:
         raise ConfigError(
-            f"{run_dir} was trained with network {network_of(config['hyperparams'])}, not {args.network} "
+            f"{run_dir} was trained with network {trained_network}, not {args.network} "
             "(a resumed run keeps its network)"
         )
     algo_class = algorithms()[config["algo"]]
