@@ -4,12 +4,15 @@ For each number of blocks ``N`` and batch size ``B`` this builds, on the same
 ``FetchBlockConstructionEnv(n_blocks=N)``, one SAC model per variant, fills a plain
 ``DictReplayBuffer`` with random transitions (standard-normal observations, uniform actions:
 the cost of a step does not depend on the data), and times ``model.train(gradient_steps=K,
-batch_size=B)`` (replay sampling included, for every variant alike).  Variants:
+batch_size=B)`` (replay sampling included, for every variant alike), the variants in turns
+(each repeat times every variant once) so that the machine's slow phases hit all alike.
+Variants:
 
 * ``graph``: :class:`~sb3_blocks.models.GraphSACPolicy` with its defaults (dense backend,
-  critics fused, fused Adam);
+  critics fused, fused Adam, the numba attention kernel where numba is installed);
 * ``mlp``: ``"MultiInputPolicy"`` with ``net_arch=[256, 256, 256]`` (SB3's defaults: per-tensor Adam);
-* optional: ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
+* optional: ``graph-torch`` (the attention in PyTorch ops instead of the numba kernel),
+  ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
   ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up),
   ``graph-norm`` (``normalize_input=True``), ``graph-adam`` (``fused=False``: PyTorch's
   per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam).
@@ -39,8 +42,19 @@ from stable_baselines3.common.logger import Logger
 import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import GraphSACPolicy
+from sb3_blocks.models.kernels import NUMBA_AVAILABLE, use_attention_kernel
 
-VARIANTS = ("graph", "mlp", "graph-unfused", "graph-pyg", "graph-compile", "graph-norm", "graph-adam", "mlp-fused")
+VARIANTS = (
+    "graph",
+    "mlp",
+    "graph-torch",
+    "graph-unfused",
+    "graph-pyg",
+    "graph-compile",
+    "graph-norm",
+    "graph-adam",
+    "mlp-fused",
+)
 
 
 def _ints(text: str) -> List[int]:
@@ -54,7 +68,9 @@ def _variant_args(name: str) -> Dict:
             kwargs["optimizer_kwargs"] = dict(fused=True)
         return dict(policy="MultiInputPolicy", policy_kwargs=kwargs)
     kwargs: Dict = {}
-    if name == "graph-unfused":
+    if name == "graph-torch":  # the same policy; only the attention kernel differs (see _kernel)
+        pass
+    elif name == "graph-unfused":
         kwargs = dict(fuse_critics=False)
     elif name == "graph-pyg":
         kwargs = dict(features_extractor_kwargs=dict(backend="pyg"))
@@ -67,6 +83,11 @@ def _variant_args(name: str) -> Dict:
     elif name != "graph":
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
+
+
+def _kernel(name: str) -> str:
+    """The attention kernel a variant runs with (:func:`sb3_blocks.models.kernels.set_attention_kernel`)."""
+    return "torch" if name == "graph-torch" else "auto"
 
 
 def make_model(name: str, n_blocks: int, buffer_size: int, device: str, seed: int) -> SAC:
@@ -98,18 +119,35 @@ def fill_random(model: SAC, buffer_size: int, seed: int) -> SAC:
 
 
 def time_train(model: SAC, batch: int, steps: int, warmup: int, repeats: int) -> float:
-    """Median milliseconds per gradient step."""
+    """Median milliseconds per gradient step of ``repeats`` timings of ``steps`` steps."""
     model.train(gradient_steps=warmup, batch_size=batch)
-    times = []
+    return statistics.median(time_steps(model, batch, steps) for _ in range(repeats))
+
+
+def time_steps(model: SAC, batch: int, steps: int) -> float:
+    """Milliseconds per gradient step of one timing of ``steps`` steps."""
+    if model.device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    model.train(gradient_steps=steps, batch_size=batch)
+    if model.device.type == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - start) / steps * 1e3
+
+
+def time_interleaved(models: Dict[str, SAC], batch: int, steps: int, warmup: int, repeats: int) -> Dict[str, float]:
+    """Median milliseconds per gradient step of every model, timed in turns (repeat ``r`` of
+    every variant before repeat ``r + 1`` of any), so that a slow phase of a noisy machine
+    falls on all variants alike."""
+    for name, model in models.items():
+        with use_attention_kernel(_kernel(name)):
+            model.train(gradient_steps=warmup, batch_size=batch)
+    times: Dict[str, List[float]] = {name: [] for name in models}
     for _ in range(repeats):
-        if model.device.type == "cuda":
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        model.train(gradient_steps=steps, batch_size=batch)
-        if model.device.type == "cuda":
-            torch.cuda.synchronize()
-        times.append((time.perf_counter() - start) / steps * 1e3)
-    return statistics.median(times)
+        for name, model in models.items():
+            with use_attention_kernel(_kernel(name)):
+                times[name].append(time_steps(model, batch, steps))
+    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def count_flops(model: SAC, batch: int) -> float:
@@ -161,18 +199,24 @@ def main(argv: Sequence[str] | None = None) -> None:
     for n_blocks in args.n_blocks:
         models = {name: make_model(name, n_blocks, buffer_size, args.device, args.seed) for name in variants}
         for batch in args.batch:
-            ms = {name: time_train(models[name], batch, args.steps, args.warmup, args.repeats) for name in variants}
+            ms = time_interleaved(models, batch, args.steps, args.warmup, args.repeats)
             rows.append((n_blocks, batch, ms))
             print(f"N={n_blocks} B={batch}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items()), flush=True)
-        latency.append(
-            (n_blocks, {name: time_predict(models[name], n_blocks, args.predict_calls) for name in variants})
-        )
+        latency.append((n_blocks, {}))
+        for name in variants:
+            with use_attention_kernel(_kernel(name)):
+                latency[-1][1][name] = time_predict(models[name], n_blocks, args.predict_calls)
         if args.flops:
-            flops.append((n_blocks, {name: count_flops(models[name], args.batch[0]) for name in variants}))
+            flops.append((n_blocks, {}))
+            for name in variants:
+                with use_attention_kernel(_kernel(name)):
+                    flops[-1][1][name] = count_flops(models[name], args.batch[0])
 
     print(
-        f"\ntorch {torch.__version__}, {torch.get_num_threads()} thread(s), device {args.device}; "
-        f"ms per SAC gradient step (median of {args.repeats} x {args.steps} steps, replay sampling "
+        f"\ntorch {torch.__version__}, {torch.get_num_threads()} thread(s), device {args.device}, "
+        f"numba kernel {'available' if NUMBA_AVAILABLE else 'not installed'}; "
+        f"ms per SAC gradient step (median of {args.repeats} x {args.steps} steps, variants timed in turns, "
+        "replay sampling "
         "included, plain replay buffer of random transitions); rate = mlp ms / variant ms\n"
     )
     others = [v for v in variants if v != "mlp"]

@@ -7,6 +7,9 @@
 * :class:`GraphSACPolicy`: SAC policy with a graph actor and graph critics (action in every
   node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)`` for the
   short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
+* :mod:`sb3_blocks.models.kernels`: the fused numba CPU kernels of the GATv2 attention
+  (used automatically where numba is installed; :func:`use_attention_kernel` ``("torch")``
+  switches them off).
 """
 
 from sb3_blocks.models.extractors import (
@@ -30,6 +33,7 @@ from sb3_blocks.models.graph import (
     block_slots,
     complete_edge_index,
 )
+from sb3_blocks.models.kernels import attention_kernel, set_attention_kernel, use_attention_kernel
 from sb3_blocks.models.policies import (
     GRAPH_KWARGS,
     GraphContinuousCritic,
@@ -75,10 +79,13 @@ __all__ = [
     "PyGGraphNetwork",
     "SelfAttentionBlock",
     "SelfAttentionNetwork",
+    "attention_kernel",
     "batched_edge_index",
     "block_slots",
     "complete_edge_index",
     "make_graph_network",
     "make_relational_network",
     "network_kwargs",
+    "set_attention_kernel",
+    "use_attention_kernel",
 ]

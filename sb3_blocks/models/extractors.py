@@ -28,6 +28,9 @@ Two backends compute this:
   ``GATv2Conv`` on the disjoint union of the samples' graphs (``tests/models/test_graph.py``).
   Every dense layer also carries an *ensemble* axis ``K`` of independent copies
   (``n_ensemble``), so that the two critics run as one batched pass with their own weights.
+  On CPU, with numba installed (the ``fast`` extra), the attention core runs as one fused
+  kernel forward and one backward (:mod:`sb3_blocks.models.kernels`), without the
+  ``(K, B, N, N, H C)`` pair tensor of the PyTorch implementation.
 * ``"pyg"``: torch-geometric's ``GATv2Conv`` and aggregations on
   :func:`~sb3_blocks.models.graph.batched_edge_index` (the straightforward prototype; slower).
 
@@ -45,6 +48,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import Tensor, nn
 
+from sb3_blocks.models import kernels
 from sb3_blocks.models.graph import NODE_DIM, BlockGraph, batched_edge_index
 
 POOLINGS = ("attention", "mean", "max", "sum")
@@ -117,18 +121,19 @@ class EnsembleLinear(nn.Module):
         if self.bias is not None:
             nn.init.zeros_(self.bias)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, add_bias: bool = True) -> Tensor:
+        """:param x: ``(K, *, F)`` or ``(1, *, F)``
+        :param add_bias: False: return :math:`x W` only (for a consumer that adds the bias
+            itself, e.g. the fused attention kernel)"""
         lead = x.shape[1:-1]
         k = self.n_ensemble
+        bias = self.bias if add_bias else None
         if k == 1 and x.shape[0] == 1:
             flat = x.reshape(-1, self.in_features)
-            out = flat @ self.weight[0] if self.bias is None else torch.addmm(self.bias[0], flat, self.weight[0])
+            out = flat @ self.weight[0] if bias is None else torch.addmm(bias[0], flat, self.weight[0])
         else:
             flat = _broadcast_ensemble(x, k)
-            if self.bias is None:
-                out = torch.bmm(flat, self.weight)
-            else:
-                out = torch.baddbmm(self.bias[:, None, :], flat, self.weight)
+            out = torch.bmm(flat, self.weight) if bias is None else torch.baddbmm(bias[:, None, :], flat, self.weight)
         return out.reshape(k, *lead, self.out_features)
 
     def __repr__(self) -> str:
@@ -272,6 +277,11 @@ def gatv2_attention(
         raise ValueError(f"negative_slope must be >= 0, got {negative_slope}")
     if x_l.shape[2] == 1:
         return x_l
+    if kernels.uses_numba(x_l):
+        z = torch.cat([x_l, x_r], dim=-1)
+        return kernels.GATv2AttentionKernel.apply(
+            z, x_l.shape[-1], None, att, None, mask, False, float(negative_slope), MASK_FILL
+        )
     if torch.compiler.is_compiling():
         return _gatv2_attention_autograd(x_l, x_r, att, mask, float(negative_slope))
     return _GATv2Attention.apply(x_l, x_r, att, mask, float(negative_slope))
@@ -384,11 +394,22 @@ class DenseGATv2Conv(nn.Module):
         k, h, c = self.n_ensemble, self.heads, self.out_channels
         hc = h * c
         batch, n = x.shape[1], x.shape[2]
-        z = self.lin(x)  # (K, B, N, HC or 2 HC)
-        if self.share_weights:
-            x_l = x_r = z
-        else:
-            x_l, x_r = z.split(hc, dim=-1)
+        if n > 1 and self.concat and kernels.uses_numba(x):
+            # The fused CPU kernel: reads the packed [x_l | x_r] product and adds its bias,
+            # the output bias and the target mask itself (one pass instead of four).
+            z = self.lin(x, add_bias=False)
+            offset = 0 if self.share_weights else hc
+            out = kernels.GATv2AttentionKernel.apply(
+                z, offset, self.lin.bias, self.att, self.bias, mask, True, self.negative_slope, MASK_FILL
+            )
+            if self.capture_attention:
+                with torch.no_grad():
+                    z = self.lin(x)
+                    x_l, x_r = (z, z) if self.share_weights else z.split(hc, dim=-1)
+                    self.attention = gatv2_attention_weights(x_l, x_r, self.att, mask, self.negative_slope)
+            return out
+        z = self.lin(x)  # (K, B, N, HC or 2 HC): [x_l | x_r]
+        x_l, x_r = (z, z) if self.share_weights else z.split(hc, dim=-1)
         out = gatv2_attention(x_l, x_r, self.att, mask, self.negative_slope)  # (K, B, N, HC)
         if self.capture_attention:
             with torch.no_grad():
@@ -460,7 +481,7 @@ class DensePooling(nn.Module):
                 gate = gate.masked_fill(~m, MASK_FILL)
                 h = h * m.to(h.dtype)
             beta = torch.softmax(gate, dim=2)
-            pooled = torch.matmul(beta.transpose(2, 3), h).squeeze(2)  # (K, B, F)
+            pooled = (beta * h).sum(dim=2)  # (K, B, F); 2-3x faster than a (1, N) @ (N, F) bmm at small N
             return self.value(pooled)
         if mask is None:
             if self.pooling == "max":

@@ -20,6 +20,7 @@ from sb3_blocks.models import (
     batched_edge_index,
     block_slots,
     complete_edge_index,
+    kernels,
 )
 from sb3_blocks.models.extractors import MASK_FILL, _gatv2_attention_autograd, _GATv2Attention, gatv2_attention
 
@@ -264,20 +265,22 @@ def test_ensemble_members_are_independent_layers():
         )
 
 
-def test_attention_backward_is_exact():
+@pytest.mark.parametrize("kernel", ["torch", "auto"])  # auto: the numba kernel where installed
+def test_attention_backward_is_exact(kernel):
     torch.manual_seed(3)
     k, b, n, h, c = 2, 3, 4, 2, 3
     x_l = torch.randn(k, b, n, h * c, dtype=torch.double, requires_grad=True)
     x_r = torch.randn(k, b, n, h * c, dtype=torch.double, requires_grad=True)
     att = torch.randn(k, h, c, dtype=torch.double, requires_grad=True)
     mask = _random_mask(b, n)
-    assert torch.autograd.gradcheck(lambda a, r, w: gatv2_attention(a, r, w, mask, 0.2), (x_l, x_r, att))
-    assert torch.autograd.gradcheck(lambda a, w: gatv2_attention(a, a, w, None, 0.1), (x_l, att))
-    torch.testing.assert_close(
-        gatv2_attention(x_l, x_r, att, mask, 0.2), _gatv2_attention_autograd(x_l, x_r, att, mask, 0.2)
-    )
-    with pytest.raises(ValueError, match="negative_slope"):
-        gatv2_attention(x_l, x_r, att, None, -0.1)
+    with kernels.use_attention_kernel(kernel):
+        assert torch.autograd.gradcheck(lambda a, r, w: gatv2_attention(a, r, w, mask, 0.2), (x_l, x_r, att))
+        assert torch.autograd.gradcheck(lambda a, w: gatv2_attention(a, a, w, None, 0.1), (x_l, att))
+        torch.testing.assert_close(
+            gatv2_attention(x_l, x_r, att, mask, 0.2), _gatv2_attention_autograd(x_l, x_r, att, mask, 0.2)
+        )
+        with pytest.raises(ValueError, match="negative_slope"):
+            gatv2_attention(x_l, x_r, att, None, -0.1)
 
 
 def test_one_node_attention_is_the_identity_and_equals_the_full_computation():
