@@ -28,9 +28,10 @@ Two backends compute this:
   ``GATv2Conv`` on the disjoint union of the samples' graphs (``tests/models/test_graph.py``).
   Every dense layer also carries an *ensemble* axis ``K`` of independent copies
   (``n_ensemble``), so that the two critics run as one batched pass with their own weights.
-  On CPU, with numba installed (the ``fast`` extra), the attention core runs as one fused
-  kernel forward and one backward (:mod:`sb3_blocks.models.kernels`), without the
-  ``(K, B, N, N, H C)`` pair tensor of the PyTorch implementation.
+  On CPU, with numba installed (the ``fast`` extra), each round's attention, biases, mask,
+  LayerNorm and LeakyReLU run as one fused kernel forward and one backward
+  (:mod:`sb3_blocks.models.kernels`), without the ``(K, B, N, N, H C)`` pair tensor of the
+  PyTorch implementation.
 * ``"pyg"``: torch-geometric's ``GATv2Conv`` and aggregations on
   :func:`~sb3_blocks.models.graph.batched_edge_index` (the straightforward prototype; slower).
 
@@ -388,7 +389,19 @@ class DenseGATv2Conv(nn.Module):
         if self.bias is not None:
             nn.init.zeros_(self.bias)
 
-    def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+    def forward(
+        self,
+        x: Tensor,
+        mask: Optional[Tensor] = None,
+        norm: Optional[EnsembleLayerNorm] = None,
+        activation: Optional[nn.Module] = None,
+    ) -> Tensor:
+        """:param x: ``(K | 1, B, N, F)`` or ``(B, N, F)``
+        :param mask: ``(B, N)`` bool of the real nodes, or ``None`` (all real)
+        :param norm: applied to the output (e.g. the LayerNorm that follows this layer in
+            :class:`DenseGraphNetwork`), fused into the CPU kernel where it runs
+        :param activation: applied last, fused as well when it is an ``nn.LeakyReLU``
+        """
         if x.dim() == 3:
             x = x.unsqueeze(0)
         k, h, c = self.n_ensemble, self.heads, self.out_channels
@@ -396,18 +409,30 @@ class DenseGATv2Conv(nn.Module):
         batch, n = x.shape[1], x.shape[2]
         if n > 1 and self.concat and kernels.uses_numba(x):
             # The fused CPU kernel: reads the packed [x_l | x_r] product and adds its bias,
-            # the output bias and the target mask itself (one pass instead of four).
+            # the output bias, the target mask, the LayerNorm and a LeakyReLU itself.
+            fuse_act = type(activation) is nn.LeakyReLU
             z = self.lin(x, add_bias=False)
-            offset = 0 if self.share_weights else hc
             out = kernels.GATv2AttentionKernel.apply(
-                z, offset, self.lin.bias, self.att, self.bias, mask, True, self.negative_slope, MASK_FILL
+                z,
+                0 if self.share_weights else hc,
+                self.lin.bias,
+                self.att,
+                self.bias,
+                mask,
+                True,
+                self.negative_slope,
+                MASK_FILL,
+                None if norm is None else norm.weight,
+                None if norm is None else norm.bias,
+                1e-5 if norm is None else norm.eps,
+                getattr(activation, "negative_slope", None) if fuse_act else None,
             )
             if self.capture_attention:
                 with torch.no_grad():
                     z = self.lin(x)
                     x_l, x_r = (z, z) if self.share_weights else z.split(hc, dim=-1)
                     self.attention = gatv2_attention_weights(x_l, x_r, self.att, mask, self.negative_slope)
-            return out
+            return out if activation is None or fuse_act else activation(out)
         z = self.lin(x)  # (K, B, N, HC or 2 HC): [x_l | x_r]
         x_l, x_r = (z, z) if self.share_weights else z.split(hc, dim=-1)
         out = gatv2_attention(x_l, x_r, self.att, mask, self.negative_slope)  # (K, B, N, HC)
@@ -420,7 +445,9 @@ class DenseGATv2Conv(nn.Module):
             out = out + self.bias.view(k, 1, 1, -1)
         if mask is not None:
             out = out * mask[None, :, :, None].to(out.dtype)
-        return out
+        if norm is not None:
+            out = norm(out)
+        return out if activation is None else activation(out)
 
     def __repr__(self) -> str:
         return (
@@ -586,10 +613,8 @@ class DenseGraphNetwork(nn.Module):
         h = self.act(self.embed(x))
         for t in range(self.n_rounds):
             layer = 0 if self.shared_rounds else t
-            h = self.convs[layer](h, mask)
-            if self.norms is not None:
-                h = self.norms[layer](h)
-            h = self.act(h)
+            norm = None if self.norms is None else self.norms[layer]
+            h = self.convs[layer](h, mask, norm=norm, activation=self.act)  # conv, LayerNorm, activation
         return self.pool(h, mask)
 
 

@@ -7,7 +7,9 @@ kernels here loop over the pairs ``(i, j)`` of each sample once and never build 
 tensor: the forward keeps only the ``(K, B, N, N, H)`` attention weights, the backward
 recomputes :math:`u_{ij} = x^r_i + x^l_j` from the node projections.  In
 :class:`~sb3_blocks.models.extractors.DenseGATv2Conv` they also add the projection bias,
-the output bias and the mask of the target nodes, which are separate passes otherwise.
+the output bias and the mask of the target nodes, and, in
+:class:`~sb3_blocks.models.extractors.DenseGraphNetwork`, apply the LayerNorm and LeakyReLU
+that follow each round (the *epilogue*): separate passes over the nodes otherwise.
 
 They are used when numba is installed (``pip install "sb3-blocks[fast]"``), the tensors
 are on the CPU and float32 or float64, and the selected kernel (:func:`set_attention_kernel`,
@@ -123,11 +125,69 @@ def _define_kernels() -> Tuple[Any, Any]:
                 out[h * n_c + c] = per_head[h]
 
     @njit
-    def forward(z, r, in_bias, att, out_bias, mask, mask_targets, consts, out, alpha):  # type: ignore[no-untyped-def]
+    def epilogue_forward(o, w, b, use_norm, use_act, consts, pre):  # type: ignore[no-untyped-def]
+        # in place on one node's output o (H C): LayerNorm (affine w, b) and / or LeakyReLU;
+        # keeps in pre what the backward needs (the normalised o, or o itself) and returns
+        # the reciprocal standard deviation (1 without LayerNorm)
+        zero, one, eps, act_slope, inv_hc = consts[0], consts[1], consts[4], consts[5], consts[6]
+        hc = o.shape[0]
+        inv_std = one
+        if use_norm:
+            mean = zero
+            for q in range(hc):
+                mean += o[q]
+            mean *= inv_hc
+            var = zero
+            for q in range(hc):
+                var += (o[q] - mean) * (o[q] - mean)
+            inv_std = one / math.sqrt(var * inv_hc + eps)
+            for q in range(hc):
+                pre[q] = (o[q] - mean) * inv_std
+                o[q] = pre[q] * w[q] + b[q]
+        else:
+            for q in range(hc):
+                pre[q] = o[q]
+        if use_act:
+            for q in range(hc):
+                if not o[q] > zero:
+                    o[q] *= act_slope
+        return inv_std
+
+    @njit
+    def epilogue_backward(g, pre, inv_std, w, b, use_norm, use_act, consts, grad_w, grad_b):  # type: ignore[no-untyped-def]
+        # in place: the gradient g (H C) at an epilogue's output becomes the one at its input;
+        # accumulates the LayerNorm affine's gradients into grad_w, grad_b
+        zero, act_slope, inv_hc = consts[0], consts[5], consts[6]
+        hc = g.shape[0]
+        if use_act:
+            for q in range(hc):
+                y = pre[q] * w[q] + b[q] if use_norm else pre[q]
+                if not y > zero:
+                    g[q] *= act_slope
+        if use_norm:
+            mean_g = zero
+            mean_gx = zero
+            for q in range(hc):
+                grad_w[q] += g[q] * pre[q]
+                grad_b[q] += g[q]
+                g[q] *= w[q]
+                mean_g += g[q]
+                mean_gx += g[q] * pre[q]
+            mean_g *= inv_hc
+            mean_gx *= inv_hc
+            for q in range(hc):
+                g[q] = inv_std * (g[q] - mean_g - pre[q] * mean_gx)
+
+    @njit
+    def forward(z, r, in_bias, att, out_bias, mask, mask_targets, epilogue, consts, out, alpha):  # type: ignore[no-untyped-def]
         # z (K, B, N, W) without its bias in_bias (K, W); att (K, H, C); out_bias (K, H C);
-        # mask (B, N) bool; mask_targets: zero the outputs of padded nodes; consts
-        # [0, 1, slope, fill] in z's dtype; out (K, B, N, H C) and alpha (K, B, N, N, H) are written.
+        # mask (B, N) bool; mask_targets: zero the attention outputs of padded nodes; epilogue
+        # = (use_norm, use_act, norm_w, norm_b (K, H C), pre (K, B, N, H C), inv_std (K, B, N)):
+        # LayerNorm with norm_w, norm_b if use_norm, LeakyReLU if use_act, pre and inv_std
+        # written for the backward; consts [0, 1, slope, fill, eps, act_slope, 1 / (H C)] in
+        # z's dtype.  Writes out (K, B, N, H C) and alpha (K, B, N, N, H).
         zero, one, slope, fill = consts[0], consts[1], consts[2], consts[3]
+        use_norm, use_act, norm_w, norm_b, pre, inv_std = epilogue
         n_k, n_b, n_n = z.shape[0], z.shape[1], z.shape[2]
         n_h, n_c = att.shape[1], att.shape[2]
         hc = n_h * n_c
@@ -144,62 +204,70 @@ def _define_kernels() -> Tuple[Any, Any]:
             for b in range(n_b):
                 unpack_sample(z[k, b], bias_k, r, x_l, x_r)
                 for i in range(n_n):
-                    xr_i = x_r[i]
                     o_i = out[k, b, i]
-                    if mask_targets and not mask[b, i]:
+                    if mask_targets and not mask[b, i]:  # a padded target: no attention output
                         for q in range(hc):
                             o_i[q] = zero
                         for j in range(n_n):
                             for h in range(n_h):
                                 alpha[k, b, i, j, h] = zero
-                        continue
-                    # scores s_ij = a . LeakyReLU(x_r[i] + x_l[j]), per head
-                    for j in range(n_n):
-                        if mask[b, j]:
-                            xl_j = x_l[j]
-                            for q in range(hc):
-                                u = xr_i[q] + xl_j[q]
-                                term[q] = a_k[q] * (u if u > zero else u * slope)
-                            for h in range(n_h):
-                                s = zero
-                                for c in range(n_c):
-                                    s += term[h * n_c + c]
-                                score[j, h] = s
-                        else:
-                            for h in range(n_h):
-                                score[j, h] = fill
-                    # softmax over the sources j
-                    for h in range(n_h):
-                        top = score[0, h]
-                        for j in range(1, n_n):
-                            top = max(top, score[j, h])
-                        total = zero
+                    else:
+                        xr_i = x_r[i]
+                        # scores s_ij = a . LeakyReLU(x_r[i] + x_l[j]), per head
                         for j in range(n_n):
-                            e = math.exp(score[j, h] - top)
-                            score[j, h] = e
-                            total += e
-                        inv = one / total
-                        for j in range(n_n):
-                            score[j, h] *= inv
-                            alpha[k, b, i, j, h] = score[j, h]
-                    # o_i = sum_j alpha_ij x_l[j] + b, per head
-                    for q in range(hc):
-                        o_i[q] = ob_k[q]
-                    for j in range(n_n):
-                        xl_j = x_l[j]
+                            if mask[b, j]:
+                                xl_j = x_l[j]
+                                for q in range(hc):
+                                    u = xr_i[q] + xl_j[q]
+                                    term[q] = a_k[q] * (u if u > zero else u * slope)
+                                for h in range(n_h):
+                                    s = zero
+                                    for c in range(n_c):
+                                        s += term[h * n_c + c]
+                                    score[j, h] = s
+                            else:
+                                for h in range(n_h):
+                                    score[j, h] = fill
+                        # softmax over the sources j
                         for h in range(n_h):
-                            w = score[j, h]
-                            for c in range(n_c):
-                                o_i[h * n_c + c] += w * xl_j[h * n_c + c]
+                            top = score[0, h]
+                            for j in range(1, n_n):
+                                top = max(top, score[j, h])
+                            total = zero
+                            for j in range(n_n):
+                                e = math.exp(score[j, h] - top)
+                                score[j, h] = e
+                                total += e
+                            inv = one / total
+                            for j in range(n_n):
+                                score[j, h] *= inv
+                                alpha[k, b, i, j, h] = score[j, h]
+                        # o_i = sum_j alpha_ij x_l[j] + b, per head
+                        for q in range(hc):
+                            o_i[q] = ob_k[q]
+                        for j in range(n_n):
+                            xl_j = x_l[j]
+                            for h in range(n_h):
+                                w = score[j, h]
+                                for c in range(n_c):
+                                    o_i[h * n_c + c] += w * xl_j[h * n_c + c]
+                    if use_norm or use_act:
+                        inv_std[k, b, i] = epilogue_forward(
+                            o_i, norm_w[k], norm_b[k], use_norm, use_act, consts, pre[k, b, i]
+                        )
 
     @njit
     def backward(  # type: ignore[no-untyped-def]
-        grad, z, r, in_bias, att, alpha, mask, mask_targets, consts, grad_z, grad_in_bias, grad_att, grad_out_bias
+        grad, z, r, in_bias, att, alpha, mask, mask_targets, epilogue, consts, grad_z, grad_params
     ):
-        # grad (K, B, N, H C) = dL/do (a masked target's output was constant zero with
-        # mask_targets, so its gradient is dropped); writes grad_z (K, B, N, W),
-        # grad_in_bias (K, W), grad_att (K, H, C) and grad_out_bias (K, H C).
+        # grad (K, B, N, H C) = dL/dout; back through the epilogue (as in forward), then the
+        # attention (a masked target's attention output was constant zero with mask_targets,
+        # so its gradient stops there); writes grad_z (K, B, N, W) and grad_params = the
+        # gradients of (in_bias (K, W), att (K, H, C), out_bias, norm_w, norm_b (K, H C)).
         zero, one, slope = consts[0], consts[1], consts[2]
+        use_norm, use_act, norm_w, norm_b, pre, inv_std = epilogue
+        grad_in_bias, grad_att, grad_out_bias, grad_norm_w, grad_norm_b = grad_params
+        g_i = np.empty(att.shape[1] * att.shape[2], dtype=z.dtype)
         n_k, n_b, n_n = z.shape[0], z.shape[1], z.shape[2]
         n_h, n_c = att.shape[1], att.shape[2]
         hc = n_h * n_c
@@ -219,15 +287,32 @@ def _define_kernels() -> Tuple[Any, Any]:
             gob_k = grad_out_bias[k]
             gib_k[:] = zero
             gob_k[:] = zero
+            gnw_k = grad_norm_w[k]
+            gnb_k = grad_norm_b[k]
+            gnw_k[:] = zero
+            gnb_k[:] = zero
             for b in range(n_b):
                 unpack_sample(z[k, b], bias_k, r, x_l, x_r)
                 g_l[:] = zero
                 g_r[:] = zero
                 for i in range(n_n):
+                    g_i[:] = grad[k, b, i]
+                    if use_norm or use_act:
+                        epilogue_backward(
+                            g_i,
+                            pre[k, b, i],
+                            inv_std[k, b, i],
+                            norm_w[k],
+                            norm_b[k],
+                            use_norm,
+                            use_act,
+                            consts,
+                            gnw_k,
+                            gnb_k,
+                        )
                     if mask_targets and not mask[b, i]:
                         continue
                     al = alpha[k, b, i]
-                    g_i = grad[k, b, i]
                     xr_i = x_r[i]
                     gr_i = g_r[i]
                     for q in range(hc):
@@ -289,28 +374,36 @@ if NUMBA_AVAILABLE:
     _forward_kernel, _backward_kernel = _define_kernels()
 
 
-def _consts(negative_slope: float, dtype: torch.dtype, fill: float) -> np.ndarray:
-    return np.array([0.0, 1.0, negative_slope, fill], dtype=np.float32 if dtype == torch.float32 else np.float64)
+def _consts(
+    negative_slope: float, dtype: torch.dtype, fill: float, channels: int, eps: float = 0.0, act_slope: float = 0.0
+) -> np.ndarray:
+    values = [0.0, 1.0, negative_slope, fill, eps, act_slope, 1.0 / channels]
+    return np.array(values, dtype=np.float32 if dtype == torch.float32 else np.float64)
 
 
 class GATv2AttentionKernel(torch.autograd.Function):
-    r"""GATv2 attention on packed projections with the numba kernels, forward and backward:
+    r"""GATv2 attention on packed projections with the numba kernels, forward and backward,
+    optionally followed by LayerNorm and LeakyReLU (the *epilogue*):
 
     .. math::
 
         o_i = m_i^{t} \Big(\textstyle\sum_j \operatorname{softmax}_j\big(a^\top
             \operatorname{LeakyReLU}(x^r_i + x^l_j)\big)\, x^l_j + b\Big), \qquad
-        [x^l \,|\, x^r] = z + b_z
+        [x^l \,|\, x^r] = z + b_z, \qquad
+        \text{out}_i = \sigma\big(\operatorname{LN}(o_i)\big)
 
     per head, masked sources sending nothing (see the module docstring for ``z``'s layout);
-    :math:`m_i^{t}` is the mask of the targets with ``mask_targets`` (padded nodes output
-    zeros), else 1.
+    :math:`m_i^{t}` is the mask of the targets with ``mask_targets`` (padded nodes' attention
+    outputs are zero), else 1; ``LN`` (weights ``norm_weight``, ``norm_bias``) and the
+    LeakyReLU :math:`\sigma` (slope ``activation_slope``) are each left out when ``None``.
 
-    Arguments of ``apply``: ``z (K, B, N, W)`` (the projections without their bias),
-    ``r`` (offset of :math:`x^r` in ``W``), ``z_bias (K, W)`` or ``None`` (zero),
-    ``att (K, H, C)``, ``out_bias (K, H C)`` or ``None`` (zero), ``mask (B, N)`` bool or
-    ``None`` (all real), ``mask_targets``, ``negative_slope``, ``fill`` (score of masked
-    sources).  Returns ``(K, B, N, H C)``.  Not twice differentiable.
+    Arguments of ``apply``, in order: ``z (K, B, N, W)`` (the projections without their
+    bias), ``r`` (offset of :math:`x^r` in ``W``), ``z_bias (K, W)``, ``att (K, H, C)``,
+    ``out_bias (K, H C)``, ``mask (B, N)`` bool, ``mask_targets``, ``negative_slope``,
+    ``fill`` (score of masked sources), ``norm_weight (K, H C)``, ``norm_bias (K, H C)``,
+    ``norm_eps``, ``activation_slope``; every tensor after ``z`` and ``att`` may be ``None``
+    (zero biases, all nodes real, no LayerNorm).  Returns ``(K, B, N, H C)``.  Not twice
+    differentiable.
     """
 
     @staticmethod
@@ -325,6 +418,10 @@ class GATv2AttentionKernel(torch.autograd.Function):
         mask_targets: bool,
         negative_slope: float,
         fill: float,
+        norm_weight: Optional[Tensor] = None,
+        norm_bias: Optional[Tensor] = None,
+        norm_eps: float = 1e-5,
+        activation_slope: Optional[float] = None,
     ) -> Tensor:
         k, batch, n, width = z.shape
         heads, channels = att.shape[1], att.shape[2]
@@ -334,17 +431,32 @@ class GATv2AttentionKernel(torch.autograd.Function):
                 f"z (K, B, N, W) = {tuple(z.shape)} with r = {r} does not fit att (K, H, C) = {tuple(att.shape)}: "
                 "expected W = H C with r = 0 (shared weights) or W = 2 H C with r = H C, and the same K"
             )
+        if (norm_weight is None) != (norm_bias is None):
+            raise ValueError("norm_weight and norm_bias go together: pass both (LayerNorm) or neither")
         dtype = z.dtype
-        ctx.dtypes = [t.dtype if t is not None else None for t in (z_bias, att, out_bias)]
+
+        def prepared(t: Optional[Tensor], shape: Tuple[int, ...]) -> Tensor:
+            return torch.zeros(shape, dtype=dtype) if t is None else t.detach().to(dtype).reshape(shape).contiguous()
+
+        ctx.dtypes = [None if t is None else t.dtype for t in (z_bias, att, out_bias, norm_weight, norm_bias)]
         z = z.detach().contiguous()
-        z_bias_ = torch.zeros(k, width, dtype=dtype) if z_bias is None else z_bias.detach().to(dtype).contiguous()
-        att_ = att.detach().to(dtype).contiguous()
-        out_bias_ = torch.zeros(k, hc, dtype=dtype) if out_bias is None else out_bias.detach().to(dtype).contiguous()
+        tensors = [
+            prepared(z_bias, (k, width)),
+            prepared(att, (k, heads, channels)),
+            prepared(out_bias, (k, hc)),
+            prepared(norm_weight, (k, hc)),
+            prepared(norm_bias, (k, hc)),
+        ]
         mask_ = torch.ones(batch, n, dtype=torch.bool) if mask is None else mask.detach().to("cpu", torch.bool)
         mask_ = mask_.contiguous()
+        use_norm, use_act = norm_weight is not None, activation_slope is not None
+        kept = (k, batch, n) if use_norm or use_act else (1, 1, 1)  # what the epilogue keeps
         out = torch.empty(k, batch, n, hc, dtype=dtype)
         alpha = torch.empty(k, batch, n, n, heads, dtype=dtype)
-        consts = _consts(negative_slope, dtype, fill)
+        pre = torch.empty(*kept, hc, dtype=dtype)
+        inv_std = torch.empty(kept, dtype=dtype)
+        consts = _consts(negative_slope, dtype, fill, hc, norm_eps, activation_slope or 0.0)
+        z_bias_, att_, out_bias_, norm_w, norm_b = tensors
         _forward_kernel(
             z.numpy(),
             int(r),
@@ -353,38 +465,45 @@ class GATv2AttentionKernel(torch.autograd.Function):
             out_bias_.numpy(),
             mask_.numpy(),
             bool(mask_targets),
+            (use_norm, use_act, norm_w.numpy(), norm_b.numpy(), pre.numpy(), inv_std.numpy()),
             consts,
             out.numpy(),
             alpha.numpy(),
         )
-        ctx.save_for_backward(z, z_bias_, att_, alpha, mask_)
-        ctx.r = int(r)
-        ctx.mask_targets = bool(mask_targets)
+        ctx.save_for_backward(z, z_bias_, att_, norm_w, norm_b, alpha, mask_, pre, inv_std)
+        ctx.flags = (int(r), bool(mask_targets), use_norm, use_act)
         ctx.consts = consts
         return out
 
     @staticmethod
     def backward(ctx: Any, grad_out: Tensor) -> Tuple[Optional[Tensor], ...]:  # type: ignore[override]
-        z, z_bias, att, alpha, mask = ctx.saved_tensors
+        z, z_bias, att, norm_w, norm_b, alpha, mask, pre, inv_std = ctx.saved_tensors
+        r, mask_targets, use_norm, use_act = ctx.flags
         grad_out = grad_out.detach().to(z.dtype).contiguous()
         grad_z = torch.empty_like(z)
-        grad_out_bias = torch.empty(att.shape[0], grad_out.shape[-1], dtype=z.dtype)
-        grads = [torch.empty_like(z_bias), torch.empty_like(att), grad_out_bias]
+        # z_bias, att, out_bias, norm_weight, norm_bias
+        grads = [torch.empty_like(z_bias), torch.empty_like(att), *(torch.empty_like(norm_w) for _ in range(3))]
         _backward_kernel(
             grad_out.numpy(),
             z.numpy(),
-            ctx.r,
+            r,
             z_bias.numpy(),
             att.numpy(),
             alpha.numpy(),
             mask.numpy(),
-            ctx.mask_targets,
+            mask_targets,
+            (use_norm, use_act, norm_w.numpy(), norm_b.numpy(), pre.numpy(), inv_std.numpy()),
             ctx.consts,
             grad_z.numpy(),
-            *(g.numpy() for g in grads),
+            tuple(g.numpy() for g in grads),
         )
-        grad_z_bias, grad_att, grad_bias = (
+        grad_z_bias, grad_att, grad_out_bias, grad_norm_w, grad_norm_b = (
             g.to(dtype) if dtype is not None and ctx.needs_input_grad[index] else None
-            for g, dtype, index in zip(grads, ctx.dtypes, (2, 3, 4))
+            for g, dtype, index in zip(grads, ctx.dtypes, (2, 3, 4, 9, 10))
         )
-        return grad_z, None, grad_z_bias, grad_att, grad_bias, None, None, None, None
+        return (grad_z, None, grad_z_bias, grad_att, grad_out_bias, None, None, None, None) + (
+            grad_norm_w,
+            grad_norm_b,
+            None,
+            None,
+        )

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from sb3_blocks.envs import FetchBlockConstructionEnv
-from sb3_blocks.models import DenseGATv2Conv, kernels
+from sb3_blocks.models import DenseGATv2Conv, DenseGraphNetwork, kernels
 from sb3_blocks.models.extractors import MASK_FILL, _GATv2Attention
 from tests.models.helpers import _observations, _permute_blocks, _policy
 
@@ -181,3 +181,48 @@ def test_captured_attention_weights_match_across_kernels():
     assert weights["numba"].shape == (2, 4, 3, 3, 2)
     torch.testing.assert_close(weights["numba"], weights["torch"])
     torch.testing.assert_close(weights["numba"][:, :-1].sum(dim=3), torch.ones(2, 3, 3, 2))  # rows sum to 1
+
+
+@pytest.mark.parametrize("use_norm, act_slope", [(True, 0.01), (True, None), (False, 0.3)])
+def test_kernel_epilogue_gradients_are_exact(use_norm, act_slope):
+    torch.manual_seed(6)
+    k, batch, n, heads, channels = 2, 3, 3, 2, 3
+    hc = heads * channels
+    mask = _mask(batch + 1, n, seed=5)  # the last sample has no real node
+    z = torch.randn(k, batch + 1, n, 2 * hc, dtype=torch.double, requires_grad=True)
+    att = torch.randn(k, heads, channels, dtype=torch.double, requires_grad=True)
+    norm_w = torch.randn(k, hc, dtype=torch.double, requires_grad=True)
+    norm_b = torch.randn(k, hc, dtype=torch.double, requires_grad=True)
+
+    def fused(z_, a_, w_=None, b_=None):
+        return kernels.GATv2AttentionKernel.apply(
+            z_, hc, None, a_, None, mask, True, 0.2, MASK_FILL, w_, b_, 1e-5, act_slope
+        )
+
+    assert torch.autograd.gradcheck(fused, (z, att, norm_w, norm_b) if use_norm else (z, att))
+
+
+@pytest.mark.parametrize("activation", [torch.nn.LeakyReLU, torch.nn.Tanh])
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_network_with_fused_epilogue_matches_the_torch_path(layer_norm, activation, kernel_calls):
+    torch.manual_seed(7)
+    net = DenseGraphNetwork(
+        12, embed_dim=16, n_rounds=2, heads=4, layer_norm=layer_norm, activation_fn=activation, n_ensemble=2
+    )
+    with torch.no_grad():  # non-trivial LayerNorm affine and biases
+        for name, param in net.named_parameters():
+            if "norms" in name or name.endswith("bias"):
+                param.normal_()
+    x, mask = torch.randn(5, 3, 12), _mask(5, 3, seed=6)
+    target = torch.randn(2, 5, 16)
+    results = {}
+    for name in ("numba", "torch"):
+        net.zero_grad()
+        with kernels.use_attention_kernel(name):
+            out = net(x, mask)
+        (out * target).sum().backward()
+        results[name] = (out.detach(), {p_name: p.grad.clone() for p_name, p in net.named_parameters()})
+    assert len(kernel_calls) == 2  # one fused call per round, numba only
+    torch.testing.assert_close(results["numba"][0], results["torch"][0], rtol=1e-5, atol=1e-5)
+    for p_name, grad in results["torch"][1].items():
+        torch.testing.assert_close(results["numba"][1][p_name], grad, rtol=1e-4, atol=1e-5, msg=p_name)
