@@ -267,10 +267,10 @@ def _define_kernels() -> Tuple[Any, Any]:
         zero, one, slope = consts[0], consts[1], consts[2]
         use_norm, use_act, norm_w, norm_b, pre, inv_std = epilogue
         grad_in_bias, grad_att, grad_out_bias, grad_norm_w, grad_norm_b = grad_params
-        g_i = np.empty(att.shape[1] * att.shape[2], dtype=z.dtype)
         n_k, n_b, n_n = z.shape[0], z.shape[1], z.shape[2]
         n_h, n_c = att.shape[1], att.shape[2]
         hc = n_h * n_c
+        g_i = np.empty(hc, dtype=z.dtype)  # the gradient at one target, through its epilogue
         d_alpha = np.empty((n_n, n_h), dtype=z.dtype)
         per_channel = np.empty(hc, dtype=z.dtype)
         prod = np.empty(hc, dtype=z.dtype)

@@ -3,6 +3,10 @@ gradients, and the kernel selection."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 
@@ -226,3 +230,25 @@ def test_network_with_fused_epilogue_matches_the_torch_path(layer_norm, activati
     torch.testing.assert_close(results["numba"][0], results["torch"][0], rtol=1e-5, atol=1e-5)
     for p_name, grad in results["torch"][1].items():
         torch.testing.assert_close(results["numba"][1][p_name], grad, rtol=1e-4, atol=1e-5, msg=p_name)
+
+
+def test_without_numba_the_package_runs_on_pytorch_ops():
+    code = (
+        "import sys; sys.modules['numba'] = None\n"  # makes `import numba` fail
+        "import torch\n"
+        "from sb3_blocks.models import DenseGraphNetwork, kernels\n"
+        "assert not kernels.NUMBA_AVAILABLE and kernels.attention_kernel() == 'auto'\n"
+        "net = DenseGraphNetwork(6, embed_dim=8, n_rounds=1, heads=2)\n"
+        "net(torch.randn(2, 3, 6)).sum().backward()\n"
+        "assert not kernels.uses_numba(torch.zeros(1))\n"
+        "print('ok')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+    env = dict(os.environ, SB3_BLOCKS_ATTENTION_KERNEL="numba")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode != 0 and 'needs numba: pip install "sb3-blocks[fast]"' in done.stderr
+    env = dict(os.environ, SB3_BLOCKS_ATTENTION_KERNEL="cuda")
+    done = subprocess.run([sys.executable, "-c", "import sb3_blocks.models"], capture_output=True, text=True, env=env)
+    assert done.returncode != 0
+    assert "unknown attention kernel 'cuda' (environment variable SB3_BLOCKS_ATTENTION_KERNEL)" in done.stderr
