@@ -108,8 +108,11 @@ def uses_numba(z: Tensor) -> bool:
 
 def _define_kernels() -> Tuple[Any, Any]:
     njit = _njit(cache=True, fastmath=True, boundscheck=False, nogil=True)
+    # the helpers are inlined into the kernels at numba's IR level: called, they cost
+    # ~2x in the backward (one call per node pair)
+    helper = _njit(cache=True, fastmath=True, boundscheck=False, nogil=True, inline="always")
 
-    @njit
+    @helper
     def unpack_sample(z_b, bias, r, x_l, x_r):  # type: ignore[no-untyped-def]
         # one sample's packed rows z_b (N, W) plus their bias, as contiguous x_l and x_r (N, H C)
         for j in range(x_l.shape[0]):
@@ -117,14 +120,14 @@ def _define_kernels() -> Tuple[Any, Any]:
                 x_l[j, q] = z_b[j, q] + bias[q]
                 x_r[j, q] = z_b[j, r + q] + bias[r + q]
 
-    @njit
+    @helper
     def spread_heads(per_head, n_c, out):  # type: ignore[no-untyped-def]
         # out[h C + c] = per_head[h]: a per-head value on each channel of its head
         for h in range(per_head.shape[0]):
             for c in range(n_c):
                 out[h * n_c + c] = per_head[h]
 
-    @njit
+    @helper
     def epilogue_forward(o, w, b, use_norm, use_act, consts, pre):  # type: ignore[no-untyped-def]
         # in place on one node's output o (H C): LayerNorm (affine w, b) and / or LeakyReLU;
         # keeps in pre what the backward needs (the normalised o, or o itself) and returns
@@ -149,21 +152,19 @@ def _define_kernels() -> Tuple[Any, Any]:
                 pre[q] = o[q]
         if use_act:
             for q in range(hc):
-                if not o[q] > zero:
-                    o[q] *= act_slope
+                o[q] = o[q] if o[q] > zero else o[q] * act_slope  # a select, not a branch
         return inv_std
 
-    @njit
+    @helper
     def epilogue_backward(g, pre, inv_std, w, b, use_norm, use_act, consts, grad_w, grad_b):  # type: ignore[no-untyped-def]
         # in place: the gradient g (H C) at an epilogue's output becomes the one at its input;
         # accumulates the LayerNorm affine's gradients into grad_w, grad_b
-        zero, act_slope, inv_hc = consts[0], consts[5], consts[6]
+        zero, one, act_slope, inv_hc = consts[0], consts[1], consts[5], consts[6]
         hc = g.shape[0]
         if use_act:
             for q in range(hc):
                 y = pre[q] * w[q] + b[q] if use_norm else pre[q]
-                if not y > zero:
-                    g[q] *= act_slope
+                g[q] *= one if y > zero else act_slope
         if use_norm:
             mean_g = zero
             mean_gx = zero
