@@ -9,9 +9,9 @@ batch_size=B)`` (replay sampling included, for every variant alike), the variant
 Variants:
 
 * ``graph``: :class:`~sb3_blocks.models.GraphSACPolicy` with its defaults (dense backend,
-  critics fused, fused Adam, the numba attention kernel where numba is installed);
+  critics fused, fused Adam, the numba kernels where numba is installed);
 * ``mlp``: ``"MultiInputPolicy"`` with ``net_arch=[256, 256, 256]`` (SB3's defaults: per-tensor Adam);
-* optional: ``graph-torch`` (the attention in PyTorch ops instead of the numba kernel),
+* optional: ``graph-torch`` (the GATv2 rounds in PyTorch ops instead of the numba kernels),
   ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
   ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up),
   ``graph-norm`` (``normalize_input=True``), ``graph-adam`` (``fused=False``: PyTorch's
@@ -68,9 +68,7 @@ def _variant_args(name: str) -> Dict:
             kwargs["optimizer_kwargs"] = dict(fused=True)
         return dict(policy="MultiInputPolicy", policy_kwargs=kwargs)
     kwargs: Dict = {}
-    if name == "graph-torch":  # the same policy; only the attention kernel differs (see _kernel)
-        pass
-    elif name == "graph-unfused":
+    if name == "graph-unfused":
         kwargs = dict(fuse_critics=False)
     elif name == "graph-pyg":
         kwargs = dict(features_extractor_kwargs=dict(backend="pyg"))
@@ -80,7 +78,7 @@ def _variant_args(name: str) -> Dict:
         kwargs = dict(features_extractor_kwargs=dict(normalize_input=True))
     elif name == "graph-adam":  # PyTorch's per-tensor CPU Adam instead of the policy's fused default
         kwargs = dict(optimizer_kwargs=dict(fused=False))
-    elif name != "graph":
+    elif name not in ("graph", "graph-torch"):  # graph-torch: the same policy, another kernel (_kernel)
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
 

@@ -7,7 +7,7 @@
 * :class:`GraphSACPolicy`: SAC policy with a graph actor and graph critics (action in every
   node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)`` for the
   short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
-* :mod:`sb3_blocks.models.kernels`: the fused numba CPU kernels of the GATv2 attention
+* :mod:`sb3_blocks.models.kernels`: the fused numba CPU kernels of the GATv2 rounds
   (used automatically where numba is installed; :func:`use_attention_kernel` ``("torch")``
   switches them off).
 """
