@@ -34,7 +34,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from typing import Any, Iterator, Optional, Tuple
+from typing import Any, Dict, Iterator, Optional, Tuple
 
 import numpy as np
 import torch
@@ -375,11 +375,32 @@ if NUMBA_AVAILABLE:
     _forward_kernel, _backward_kernel = _define_kernels()
 
 
+_CONSTS: Dict[Tuple[float, ...], np.ndarray] = {}
+
+
 def _consts(
     negative_slope: float, dtype: torch.dtype, fill: float, channels: int, eps: float = 0.0, act_slope: float = 0.0
 ) -> np.ndarray:
-    values = [0.0, 1.0, negative_slope, fill, eps, act_slope, 1.0 / channels]
-    return np.array(values, dtype=np.float32 if dtype == torch.float32 else np.float64)
+    """The kernels' scalar arguments as an array in the tensors' dtype (cached: read-only)."""
+    key = (negative_slope, float(dtype == torch.float32), fill, channels, eps, act_slope)
+    consts = _CONSTS.get(key)
+    if consts is None:
+        values = [0.0, 1.0, negative_slope, fill, eps, act_slope, 1.0 / channels]
+        consts = _CONSTS[key] = np.array(values, dtype=np.float32 if dtype == torch.float32 else np.float64)
+    return consts
+
+
+def _prepared(t: Optional[Tensor], shape: Tuple[int, ...], dtype: torch.dtype) -> Tensor:
+    """``t`` detached as a contiguous ``shape`` tensor of ``dtype`` (zeros for ``None``), with no
+    conversion call where it already is one (the common case)."""
+    if t is None:
+        return torch.zeros(shape, dtype=dtype)
+    t = t.detach()
+    if t.dtype != dtype:
+        t = t.to(dtype)
+    if t.shape != shape:
+        t = t.reshape(shape)
+    return t if t.is_contiguous() else t.contiguous()
 
 
 class GATv2AttentionKernel(torch.autograd.Function):
@@ -435,21 +456,19 @@ class GATv2AttentionKernel(torch.autograd.Function):
         if (norm_weight is None) != (norm_bias is None):
             raise ValueError("norm_weight and norm_bias go together: pass both (LayerNorm) or neither")
         dtype = z.dtype
-
-        def prepared(t: Optional[Tensor], shape: Tuple[int, ...]) -> Tensor:
-            return torch.zeros(shape, dtype=dtype) if t is None else t.detach().to(dtype).reshape(shape).contiguous()
-
         ctx.dtypes = [None if t is None else t.dtype for t in (z_bias, att, out_bias, norm_weight, norm_bias)]
-        z = z.detach().contiguous()
+        z = _prepared(z, (k, batch, n, width), dtype)
         tensors = [
-            prepared(z_bias, (k, width)),
-            prepared(att, (k, heads, channels)),
-            prepared(out_bias, (k, hc)),
-            prepared(norm_weight, (k, hc)),
-            prepared(norm_bias, (k, hc)),
+            _prepared(z_bias, (k, width), dtype),
+            _prepared(att, (k, heads, channels), dtype),
+            _prepared(out_bias, (k, hc), dtype),
+            _prepared(norm_weight, (k, hc), dtype),
+            _prepared(norm_bias, (k, hc), dtype),
         ]
-        mask_ = torch.ones(batch, n, dtype=torch.bool) if mask is None else mask.detach().to("cpu", torch.bool)
-        mask_ = mask_.contiguous()
+        if mask is None:
+            mask_ = torch.ones(batch, n, dtype=torch.bool)
+        else:
+            mask_ = _prepared(mask if mask.device.type == "cpu" else mask.cpu(), (batch, n), torch.bool)
         use_norm, use_act = norm_weight is not None, activation_slope is not None
         kept = (k, batch, n) if use_norm or use_act else (1, 1, 1)  # what the epilogue keeps
         out = torch.empty(k, batch, n, hc, dtype=dtype)
@@ -480,7 +499,7 @@ class GATv2AttentionKernel(torch.autograd.Function):
     def backward(ctx: Any, grad_out: Tensor) -> Tuple[Optional[Tensor], ...]:  # type: ignore[override]
         z, z_bias, att, norm_w, norm_b, alpha, mask, pre, inv_std = ctx.saved_tensors
         r, mask_targets, use_norm, use_act = ctx.flags
-        grad_out = grad_out.detach().to(z.dtype).contiguous()
+        grad_out = _prepared(grad_out, tuple(alpha.shape[:3]) + (att.shape[1] * att.shape[2],), z.dtype)
         grad_z = torch.empty_like(z)
         # z_bias, att, out_bias, norm_weight, norm_bias
         grads = [torch.empty_like(z_bias), torch.empty_like(att), *(torch.empty_like(norm_w) for _ in range(3))]
