@@ -1,4 +1,4 @@
-r"""Fused CPU kernels for the GATv2 attention core, compiled with numba.
+r"""Fused CPU kernels for the GATv2 rounds (attention, biases, mask, LayerNorm, LeakyReLU), in numba.
 
 On CPU, eager PyTorch computes GATv2's attention (:func:`~sb3_blocks.models.extractors.gatv2_attention`)
 as a dozen passes over a ``(K, B, N, N, H C)`` pair tensor, forward and backward; that
@@ -19,9 +19,9 @@ PyTorch implementation runs; both give the same values to float rounding
 (``tests/models/test_kernels.py``).  The selection is an implementation choice of this
 process, not part of a model: saved models do not record it.  The kernels are
 single-threaded whatever ``torch.get_num_threads()`` says.  numba compiles them at their
-first call in float32 (~3 s; float64 separately) and caches the result on disk next to
-this module (or in numba's user cache when that is read-only), so later processes load
-them in ~0.2 s.
+first call in float32 (~3 s; float64 separately) and caches the result on disk (in
+``NUMBA_CACHE_DIR`` when set, else next to this module, else in numba's user-wide cache),
+so later processes load them in ~0.2 s.
 
 Layout of the node projections: one contiguous ``z (K, B, N, W)`` whose channels
 ``[0, HC)`` are :math:`x^l` and ``[r, r + HC)`` are :math:`x^r` (``r = HC``, ``W = 2 HC``
