@@ -1,12 +1,40 @@
-"""Builders shared by the model tests: real observations, padding, block permutations."""
+"""Builders shared by the model tests: tiny SAC + HER models, real observations, padding,
+block permutations."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.utils import ConstantSchedule
 
+from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import GraphSACPolicy
+
+#: A graph policy small enough for CPU tests (``policy_kwargs``).
+TINY = dict(
+    net_arch=[16],
+    features_extractor_kwargs=dict(embed_dim=16, n_rounds=2, heads=4),
+)
+HER_KWARGS = dict(n_sampled_goal=4, goal_selection_strategy="future")
+
+
+def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
+    """A tiny SAC + HER model on an ``n_blocks`` env (``kwargs`` override the algorithm's)."""
+    env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
+    return cls(
+        policy,
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=HER_KWARGS,
+        learning_starts=50 * n_blocks + 10,
+        batch_size=32,
+        buffer_size=1000,
+        seed=0,
+        device="cpu",
+        **{"policy_kwargs": TINY, **kwargs},
+    )
 
 
 def _policy(env, **kwargs) -> GraphSACPolicy:

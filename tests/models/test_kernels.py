@@ -7,13 +7,15 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
+from stable_baselines3 import SAC
 
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import DenseGATv2Conv, DenseGraphNetwork, kernels
 from sb3_blocks.models.extractors import MASK_FILL, _GATv2Attention
-from tests.models.helpers import _observations, _permute_blocks, _policy
+from tests.models.helpers import _her_model, _observations, _permute_blocks, _policy
 
 pytest.importorskip("numba")
 
@@ -252,3 +254,19 @@ def test_without_numba_the_package_runs_on_pytorch_ops():
     done = subprocess.run([sys.executable, "-c", "import sb3_blocks.models"], capture_output=True, text=True, env=env)
     assert done.returncode != 0
     assert "unknown attention kernel 'cuda' (environment variable SB3_BLOCKS_ATTENTION_KERNEL)" in done.stderr
+
+
+def test_a_model_trained_with_the_kernels_loads_and_acts_the_same_on_pytorch_ops(tmp_path, kernel_calls):
+    model = _her_model()  # 2 blocks: the kernels run
+    model.learn(120)
+    assert kernel_calls  # training used them
+    model.save(tmp_path / "graph_sac.zip")
+    with kernels.use_attention_kernel("torch"):
+        loaded = SAC.load(tmp_path / "graph_sac.zip", env=model.get_env(), device="cpu")
+        env = FetchBlockConstructionEnv(n_blocks=2)
+        for seed in range(3):
+            obs, _ = env.reset(seed=seed)
+            with kernels.use_attention_kernel("auto"):
+                expected, _ = model.predict(obs, deterministic=True)
+            actual, _ = loaded.predict(obs, deterministic=True)
+            np.testing.assert_allclose(actual, expected, rtol=1e-5, atol=1e-5)

@@ -13,7 +13,10 @@ from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import GraphContinuousCritic, GraphFeaturesExtractor, GraphSAC, GraphSACPolicy
 from sb3_blocks.models.policies import FUSED_ADAM, default_optimizer_kwargs
 from tests.models.helpers import (
+    HER_KWARGS,
+    TINY,
     _assert_every_parameter_gets_a_gradient,
+    _her_model,
     _observations,
     _outputs,
     _permute_blocks,
@@ -23,12 +26,7 @@ from tests.models.helpers import (
 
 torch.set_num_threads(1)
 
-TINY = dict(
-    net_arch=[16],
-    features_extractor_kwargs=dict(embed_dim=16, n_rounds=2, heads=4),
-)
 TINY_NORMALIZED = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], normalize_input=True))
-HER_KWARGS = dict(n_sampled_goal=4, goal_selection_strategy="future")
 
 
 @pytest.fixture(scope="module")
@@ -174,22 +172,6 @@ def test_every_parameter_gets_a_gradient(three_blocks):
 
 
 # ---------------------------------------------------------------------------- SB3 integration
-def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
-    env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
-    return cls(
-        policy,
-        env,
-        replay_buffer_class=HerReplayBuffer,
-        replay_buffer_kwargs=HER_KWARGS,
-        learning_starts=50 * n_blocks + 10,
-        batch_size=32,
-        buffer_size=1000,
-        seed=0,
-        device="cpu",
-        **{"policy_kwargs": TINY, **kwargs},
-    )
-
-
 def test_short_learn_with_her():
     model = _her_model()
     before = [p.detach().clone() for p in model.policy.parameters()]
