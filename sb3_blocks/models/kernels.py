@@ -96,7 +96,7 @@ def use_attention_kernel(name: str) -> Iterator[None]:
 
 
 def uses_numba(z: Tensor) -> bool:
-    """Whether the attention on node projections ``z`` runs the numba kernels."""
+    """Whether a GATv2 round on tensors like ``z`` (device, dtype) runs the numba kernels."""
     return (
         _selected != "torch"
         and NUMBA_AVAILABLE

@@ -106,6 +106,18 @@ def test_kernel_gradients_are_exact():
     assert torch.autograd.gradcheck(shared, (z_shared, att))
 
 
+def _on_both_paths(module, x, mask, target):
+    """``{"numba" | "torch": (output, {parameter name: gradient of (output * target).sum()})}``."""
+    results = {}
+    for name in ("numba", "torch"):
+        module.zero_grad()
+        with kernels.use_attention_kernel(name):
+            out = module(x, mask)
+        (out * target).sum().backward()
+        results[name] = (out.detach(), {p_name: p.grad.clone() for p_name, p in module.named_parameters()})
+    return results
+
+
 @pytest.mark.parametrize("share_weights", [False, True])
 def test_layer_outputs_and_parameter_gradients_match_across_kernels(share_weights, kernel_calls):
     torch.manual_seed(2)
@@ -113,17 +125,11 @@ def test_layer_outputs_and_parameter_gradients_match_across_kernels(share_weight
     x = torch.randn(6, 3, 8)
     mask = _mask(6, 3, seed=3)
     target = torch.randn(2, 6, 3, 8)
-    results = {}
-    for name in ("numba", "torch"):
-        conv.zero_grad()
-        with kernels.use_attention_kernel(name):
-            out = conv(x, mask)
-        (out * target).sum().backward()
-        results[name] = (out.detach(), [p.grad.clone() for p in conv.parameters()])
-        assert len(kernel_calls) == 1  # numba ran once, torch not at all
+    results = _on_both_paths(conv, x, mask, target)
+    assert len(kernel_calls) == 1  # numba ran once, torch not at all
     torch.testing.assert_close(results["numba"][0], results["torch"][0], rtol=1e-5, atol=1e-6)
-    for got, expected in zip(results["numba"][1], results["torch"][1]):
-        torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-5)
+    for p_name, grad in results["torch"][1].items():
+        torch.testing.assert_close(results["numba"][1][p_name], grad, rtol=1e-4, atol=1e-5, msg=p_name)
     assert torch.count_nonzero(results["numba"][0][:, -1]) == 0  # the sample without nodes outputs zeros
 
 
@@ -221,13 +227,7 @@ def test_network_with_fused_epilogue_matches_the_torch_path(layer_norm, activati
                 param.normal_()
     x, mask = torch.randn(5, 3, 12), _mask(5, 3, seed=6)
     target = torch.randn(2, 5, 16)
-    results = {}
-    for name in ("numba", "torch"):
-        net.zero_grad()
-        with kernels.use_attention_kernel(name):
-            out = net(x, mask)
-        (out * target).sum().backward()
-        results[name] = (out.detach(), {p_name: p.grad.clone() for p_name, p in net.named_parameters()})
+    results = _on_both_paths(net, x, mask, target)
     assert len(kernel_calls) == 2  # one fused call per round, numba only
     torch.testing.assert_close(results["numba"][0], results["torch"][0], rtol=1e-5, atol=1e-5)
     for p_name, grad in results["torch"][1].items():
