@@ -1,12 +1,15 @@
-"""Evaluate a model: ``python -m sb3_blocks.evaluate --model RUN_OR_ZIP (--env ID ... | --suite table1)``.
+"""Evaluate a model: ``python -m sb3_blocks.evaluate --model RUN_OR_ZIP (--env ID ... | --suite NAME)``.
 
-Writes ``results.md`` (seed 000 Table 1's layout, with the paper's numbers for the
-``table1`` suite), ``results.csv`` and ``results.json`` to ``--output``; with
+Writes ``results.md`` (the layout of Table 1 of Azize 2021, with the paper's numbers for the
+``table1`` suite), ``results.csv`` and ``results.json`` to ``--output``; the
+``generalisation`` suite (single towers of 1 to 6 blocks, stack False and stack True) adds a
+success-against-N table to ``results.md`` and draws ``generalisation.png``; with
 ``--save-video`` one mp4 per env, with ``--attention`` the actor's attention maps of one
 episode per env (``attention_<env>.png`` and ``.npz``).  A graph policy runs on any number of
 blocks: it is rebuilt for each env and takes the saved weights.  Examples::
 
     python -m sb3_blocks.evaluate --model logs/sac/paper_1 --suite table1 --seeds 0 1 2 --episodes 20
+    python -m sb3_blocks.evaluate --model models/first_stage/model.zip --suite generalisation --episodes 20
     python -m sb3_blocks.evaluate --model model.zip --save-video --attention \\
       --env FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
 """
@@ -28,7 +31,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="a model zip, or a run folder (best_model.zip, else model.zip)")
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--env", nargs="+", help="env ids to evaluate on")
-    group.add_argument("--suite", choices=["table1"], help="a named suite (table1: seed 000 Table 1's columns)")
+    group.add_argument(
+        "--suite",
+        choices=["table1", "generalisation"],
+        help="a named suite (table1: Table 1's columns of Azize 2021; generalisation: single towers of "
+        "1 to 6 blocks, stack False and True, with a success-against-N table and generalisation.png)",
+    )
     p.add_argument("--episodes", type=int, default=20, help="episodes per seed (default: 20)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="evaluation seeds (default: 0 1 2)")
     p.add_argument(
@@ -57,7 +65,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser().parse_args(argv)
     from sb3_blocks.envs import make_env
     from sb3_blocks.evaluation import SUITES, EvaluationError, evaluate_suite, load_model, policy_for
-    from sb3_blocks.evaluation.media import attention_maps, plot_attention
+    from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_generalisation
+    from sb3_blocks.evaluation.suite import curve_table
     from sb3_blocks.training.config import parse_overrides
 
     if args.suite:
@@ -82,6 +91,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             max_steps=args.max_steps,
             env_kwargs=env_kwargs,
         )
+        if args.suite == "generalisation":
+            plot_generalisation({args.model: rows}, os.path.join(args.output, "generalisation.png"))
+            with open(os.path.join(args.output, "results.md"), "a") as file:
+                file.write("\nSuccess against the number of blocks:\n\n" + curve_table(rows))
         if args.attention:
             import numpy as np
 

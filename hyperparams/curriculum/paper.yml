@@ -11,8 +11,12 @@
 # weights, target critics, optimizers and alpha, on a fresh replay buffer.  To carry the
 # buffer over instead, pad every stage to one observation space with
 # `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
+# A stage ends on 100 evaluation episodes, not 20: near 0.9 the standard error of 20 episodes
+# is ~0.07, and the first stage passed at 0.94 on 100 by luck (~0.86-0.91 on fresh episodes).
+# 100 episodes of the 2-block stages cost ~15 s of one core per evaluation, ~5% of the 10k
+# training steps between evaluations (measured on the 2-core VM, 2026-12-15).
 threshold: 0.9
-eval_episodes: 20
+eval_episodes: 100
 eval_freq: 10000
 keep_replay_buffer: true
 stages:

@@ -1,6 +1,7 @@
 """Evaluation: zero-shot suites, failure modes, videos, learning curves, attention maps."""
 
 from sb3_blocks.evaluation.suite import (
+    GENERALISATION,
     SUITES,
     TABLE1,
     EvaluationError,
@@ -12,6 +13,7 @@ from sb3_blocks.evaluation.suite import (
 )
 
 __all__ = [
+    "GENERALISATION",
     "SUITES",
     "TABLE1",
     "EvaluationError",

@@ -5,6 +5,8 @@
   env-step order across resumed pieces and stages) and evaluations (``stage_history.json``)
   -> success rate and return against env steps, stage transitions marked; several runs
   (seeds) of the same configuration are drawn as a mean with a shaded min-max band.
+* :func:`plot_generalisation`: success against the number of blocks (stack False and stack
+  True single towers), one line per model, from the rows of an evaluation suite.
 * :func:`attention_maps` / :func:`plot_attention`: the per-round, per-head GATv2 attention
   between blocks of a graph policy's actor over one episode, as heatmaps.
 """
@@ -134,6 +136,46 @@ def plot_runs(run_dirs: Sequence[str], output: str, window: int = 50, title: Opt
     axes[0].legend(loc="lower right", fontsize=8)
     axes[1].set_xlabel("env steps")
     fig.suptitle(title or ", ".join(Path(r).name for r in run_dirs), fontsize=9)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
+    fig.savefig(output, dpi=120)
+    plt.close(fig)
+    return output
+
+
+def plot_generalisation(models: Dict[str, Sequence[Dict[str, Any]]], output: str, title: str = "") -> str:
+    """Success against N, one panel per ``Stackonly`` value, one line per model.
+
+    :param models: ``{model label: rows}``, rows as written to ``results.json`` by
+        :func:`sb3_blocks.evaluation.suite.evaluate_suite` (``env``, ``success_rate``,
+        ``success_std``); rows that are not single towers are left out
+    :param output: PNG file to write
+    :param title: figure title
+    :return: ``output``
+    """
+    from sb3_blocks.envs import parse_env_id
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
+    for label, rows in models.items():
+        for ax, stack in zip(axes, (False, True)):
+            points = sorted(
+                (parse_env_id(r["env"]).n_blocks, r["success_rate"], r["success_std"])
+                for r in rows
+                if parse_env_id(r["env"]).case == "Singletower" and parse_env_id(r["env"]).stack_only == stack
+            )
+            if points:
+                n, mean, std = (np.array(v, dtype=float) for v in zip(*points))
+                ax.errorbar(n, mean, yerr=std, marker="o", ms=4, capsize=3, label=label)
+    for ax, stack in zip(axes, (False, True)):
+        ax.set_title(f"single tower, stack {stack}", fontsize=9)
+        ax.set_xlabel("blocks (N)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success rate (mean +- std over seeds)")
+    axes[1].legend(fontsize=7, loc="upper right")
+    if title:
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
     fig.savefig(output, dpi=120)

@@ -1,11 +1,13 @@
 """Evaluate a saved model on any FetchBlockConstruction env (any number of blocks).
 
-* :func:`load_policy`: a model zip (or a run folder) -> a policy for a *target* env; graph
-  policies are rebuilt for the target's observation space and take the saved weights
-  (they do not depend on N); other policies must match the space exactly.
+* :func:`load_model` / :func:`policy_for`: a model zip (or a run folder) -> a policy for a
+  *target* env; graph policies are rebuilt for the target's observation space and take the
+  saved weights (they do not depend on N); other policies must match the space exactly.
 * :func:`run_episodes`: success, return, length and the failure mode of each episode.
 * :func:`evaluate_suite`: several envs x seeds -> per-env summary (success mean / std over
   seeds, return, length, failure counts), written as markdown, CSV and JSON.
+* :func:`curve_table`: the single-tower rows as success against N (the ``generalisation``
+  suite's table; :func:`sb3_blocks.evaluation.media.plot_generalisation` draws it).
 
 Failure modes (seed 000 section 6.4), from the episode's block states, for failed episodes:
 
@@ -29,7 +31,7 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_blocks.envs import EnvId, format_env_id, make_env
+from sb3_blocks.envs import EnvId, format_env_id, make_env, parse_env_id
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.scene import TABLE_HALF_SIZE, TABLE_POS
 from sb3_blocks.training.checkpoint import load_networks
@@ -55,7 +57,14 @@ TABLE1: Tuple[Tuple[str, str, Optional[float], Optional[float]], ...] = (
     ("4Blocks Pyramid", _table_id(4, False, "Pyramid"), 0.59, 0.07),
     ("5Blocks Stack-False", _table_id(5, False, "Singletower"), 0.47, 0.05),
 )
-SUITES = {"table1": TABLE1}
+#: Generalisation over the number of blocks: single towers of N = 1..6 blocks, stack False
+#: and stack True, standard start (issue 13's curve).  No paper figures.
+GENERALISATION: Tuple[Tuple[str, str, Optional[float], Optional[float]], ...] = tuple(
+    (f"{n}Blocks Stack-{stack}", _table_id(n, stack, "Singletower"), None, None)
+    for stack in (False, True)
+    for n in range(1, 7)
+)
+SUITES = {"table1": TABLE1, "generalisation": GENERALISATION}
 
 
 class EvaluationError(ValueError):
@@ -273,6 +282,24 @@ def markdown_table(
     lines.append("| mean length | " + " | ".join(f"{r['mean_length']:.0f}" for r in rows) + " |")
     for name in ("fallen", "toppled", "timeout"):
         lines.append(f"| failures: {name} | " + " | ".join(str(r[f"failures_{name}"]) for r in rows) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def curve_table(rows: List[Dict[str, Any]]) -> str:
+    """Success against the number of blocks: one line per ``Stackonly`` value, one column
+    per N, for the single-tower rows of ``rows`` (other cases are left out)."""
+    cells: Dict[bool, Dict[int, str]] = {}
+    for row in rows:
+        env_id = parse_env_id(row["env"])
+        if env_id.case != "Singletower":
+            continue
+        cells.setdefault(env_id.stack_only, {})[env_id.n_blocks] = (
+            f"{row['success_rate']:.2f} (+- {row['success_std']:.2f})"
+        )
+    counts = sorted({n for line in cells.values() for n in line})
+    lines = ["| stack | " + " | ".join(f"N = {n}" for n in counts) + " |", "|---" * (len(counts) + 1) + "|"]
+    for stack in sorted(cells):
+        lines.append(f"| {stack} | " + " | ".join(cells[stack].get(n, "n/a") for n in counts) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -10,8 +10,17 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.evaluate import main as evaluate_main
-from sb3_blocks.evaluation import TABLE1, EvaluationError, failure_mode, load_model, policy_for, run_episodes
-from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_runs
+from sb3_blocks.evaluation import (
+    GENERALISATION,
+    TABLE1,
+    EvaluationError,
+    failure_mode,
+    load_model,
+    policy_for,
+    run_episodes,
+)
+from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_generalisation, plot_runs
+from sb3_blocks.evaluation.suite import curve_table
 from sb3_blocks.models import GraphSACPolicy
 from sb3_blocks.plot import main as plot_main
 from sb3_blocks.train import main as train_main
@@ -77,6 +86,46 @@ def test_table1_suite_writes_table_csv_json_and_videos(graph_model_path, tmp_pat
     frames = imageio.mimread(video, memtest=False)
     assert len(frames) == 21 and frames[0].shape == (48, 48, 3) and frames[0].std() > 10
     assert "success" in capsys.readouterr().out
+
+
+def test_generalisation_suite_writes_the_curve_table_and_png(graph_model_path, tmp_path):
+    out = tmp_path / "eval"
+    # A 10 m threshold: every block counts as placed, so every cell is exactly 1.00.
+    args = ["--model", str(graph_model_path), "--suite", "generalisation", "--episodes", "1", "--seeds", "0", "1"]
+    args += ["--max-steps", "2", "--env-kwargs", "distance_threshold:10.0", "--output", str(out)]
+    assert evaluate_main(args) == 0
+    rows = json.loads((out / "results.json").read_text())["results"]
+    envs = [r["env"] for r in rows]
+    assert envs == [env_id for _, env_id, _, _ in GENERALISATION] and len(envs) == 12
+    assert [(e.split("_")[1], "TrueStackonly" in e) for e in envs] == [
+        (f"{n}Blocks", stack) for stack in (False, True) for n in range(1, 7)
+    ]
+    table = (out / "results.md").read_text()
+    assert "| stack | N = 1 | N = 2 | N = 3 | N = 4 | N = 5 | N = 6 |" in table
+    assert "| False | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
+    assert "| True | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
+    image = imageio.imread(out / "generalisation.png")
+    assert image.shape[0] > 200 and image.std() > 10
+
+
+def test_curve_table_groups_single_towers_by_stack_and_n():
+    def row(n, stack, case, rate):
+        env = f"FetchBlockConstruction_{n}Blocks_IncrementalReward_DictstateObs_42Rendersize_{stack}Stackonly_{case}Case-v1"
+        return {"env": env, "success_rate": rate, "success_std": 0.05}
+
+    rows = [row(2, True, "Singletower", 0.5), row(1, False, "Singletower", 0.9), row(3, False, "Pyramid", 0.7)]
+    assert curve_table(rows) == (
+        "| stack | N = 1 | N = 2 |\n|---|---|---|\n| False | 0.90 (+- 0.05) | n/a |\n| True | n/a | 0.50 (+- 0.05) |\n"
+    )
+
+
+def test_plot_generalisation_draws_several_models(tmp_path):
+    rows = [
+        {"env": env_id, "success_rate": 1.0 / (i + 1), "success_std": 0.1}
+        for i, (_, env_id, _, _) in enumerate(GENERALISATION)
+    ]
+    path = plot_generalisation({"a": rows, "b": rows[:3]}, str(tmp_path / "g.png"), title="t")
+    assert imageio.imread(path).std() > 10
 
 
 def test_env_kwargs_reach_every_evaluation_env(graph_model_path, tmp_path, capsys):
