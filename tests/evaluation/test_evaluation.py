@@ -110,7 +110,8 @@ def test_generalisation_suite_writes_the_curve_table_and_png(graph_model_path, t
 
 def test_curve_table_groups_single_towers_by_stack_and_n():
     def row(n, stack, case, rate):
-        env = f"FetchBlockConstruction_{n}Blocks_IncrementalReward_DictstateObs_42Rendersize_{stack}Stackonly_{case}Case-v1"
+        env = f"FetchBlockConstruction_{n}Blocks_IncrementalReward_DictstateObs_42Rendersize_{stack}Stackonly_"
+        env += f"{case}Case-v1"
         return {"env": env, "success_rate": rate, "success_std": 0.05}
 
     rows = [row(2, True, "Singletower", 0.5), row(1, False, "Singletower", 0.9), row(3, False, "Pyramid", 0.7)]
