@@ -106,6 +106,9 @@ def test_generalisation_suite_writes_the_curve_table_and_png(graph_model_path, t
     assert "| True | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
     image = imageio.imread(out / "generalisation.png")
     assert image.shape[0] > 200 and image.std() > 10
+    # Two models' folders in one figure, one labelled and one named by its folder.
+    assert plot_main(["--generalisation", f"mine={out}", str(out), "-o", str(tmp_path / "both.png")]) == 0
+    assert imageio.imread(tmp_path / "both.png").std() > 10
 
 
 def test_curve_table_groups_single_towers_by_stack_and_n():
@@ -240,3 +243,5 @@ def test_plot_and_attention_pngs_are_written_and_not_blank(tmp_path, graph_model
 def test_plot_rejects_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert plot_main([str(tmp_path)]) == 2
     assert "not a sb3_blocks run folder" in capsys.readouterr().err
+    assert plot_main(["--generalisation", str(tmp_path)]) == 2
+    assert "has no results.json" in capsys.readouterr().err
