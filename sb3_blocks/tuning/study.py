@@ -171,8 +171,9 @@ class Base:
         :raises ConfigError: for an unknown algorithm, env or key, a missing file, or budgets
             that do not fit
         """
+        from sb3_blocks.resources import config_file
         from sb3_blocks.training.curriculum import Curriculum
-        from sb3_blocks.training.trainer import HYPERPARAMS_DIR, check_env_id
+        from sb3_blocks.training.trainer import check_env_id
 
         algos = algorithms()
         if args.algo not in algos:
@@ -184,8 +185,9 @@ class Base:
             target, name = args.env, args.env
         else:
             assert args.curriculum is not None
-            target, name = Curriculum.from_file(args.curriculum).stages[0].env, Path(args.curriculum).stem
-        conf_file = args.conf_file or str(HYPERPARAMS_DIR / f"{args.algo}.yml")
+            curriculum = Curriculum.from_file(config_file(args.curriculum, "curriculum/paper.yml"))
+            target, name = curriculum.stages[0].env, Path(args.curriculum).stem
+        conf_file = config_file(args.conf_file, f"{args.algo}.yml")
         raw = with_network({**select_entry(load_file(conf_file), target, conf_file), **args.hyperparams}, args.network)
         resolved = resolve(raw, algos[args.algo])
         n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else resolved.get("n_timesteps", 100_000))
