@@ -6,10 +6,14 @@ Writes ``results.md`` (the layout of Table 1 of Azize 2021, with the paper's num
 success-against-N table to ``results.md`` and draws ``generalisation.png``; with
 ``--save-video`` one mp4 per env, with ``--attention`` the actor's attention maps of one
 episode per env (``attention_<env>.png`` and ``.npz``).  A graph policy runs on any number of
-blocks: it is rebuilt for each env and takes the saved weights.  Examples::
+blocks: it is rebuilt for each env and takes the saved weights.  ``--model`` also takes the
+name of a pretrained model (``first_stage``; see ``sb3_blocks.pretrained_models()``).  A line
+is printed as each env finishes (the results files then hold every finished env), and a
+status line every ``--progress-interval`` seconds while one runs.  Model zips are pickles,
+and loading one runs the code it holds: evaluate only models you trust.  Examples::
 
     python -m sb3_blocks.evaluate --model logs/sac/paper_1 --suite table1 --seeds 0 1 2 --episodes 20
-    python -m sb3_blocks.evaluate --model models/first_stage/model.zip --suite generalisation --episodes 20
+    python -m sb3_blocks.evaluate --model first_stage --suite generalisation --episodes 20
     python -m sb3_blocks.evaluate --model model.zip --save-video --attention \\
       --env FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
 """
@@ -19,7 +23,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import List, Optional
+import time
+from typing import Any, Dict, List, Optional
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -28,7 +33,12 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sb3_blocks.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--model", required=True, help="a model zip, or a run folder (best_model.zip, else model.zip)")
+    p.add_argument(
+        "--model",
+        required=True,
+        help="a model zip, a run folder (best_model.zip, else model.zip), or a pretrained model's name, e.g. "
+        "first_stage (an existing path wins)",
+    )
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--env", nargs="+", help="env ids to evaluate on")
     group.add_argument(
@@ -58,7 +68,26 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--output", default="evaluation", help="output folder (default: evaluation)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    p.add_argument(
+        "--progress-interval",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="seconds between status lines while an env is evaluated (default: 30; 0: none)",
+    )
     return p
+
+
+def summary_line(row: Dict[str, Any], width: int = 0) -> str:
+    """One env's result as a line: success mean +- std over seeds, mean return and length.
+
+    :param row: a summary dict of :func:`sb3_blocks.evaluation.evaluate_suite`
+    :param width: the label column's width
+    """
+    return (
+        f"{row['label']:<{width}}  success {row['success_rate']:.2f} +- {row['success_std']:.2f}  "
+        f"return {row['mean_return']:.1f}  length {row['mean_length']:.0f}"
+    )
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -66,8 +95,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     from sb3_blocks.envs import make_env
     from sb3_blocks.evaluation import SUITES, EvaluationError, evaluate_suite, load_model, policy_for
     from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_generalisation
-    from sb3_blocks.evaluation.suite import curve_table
+    from sb3_blocks.evaluation.suite import curve_table, write_results
+    from sb3_blocks.resources import model_argument
     from sb3_blocks.training.config import parse_overrides
+    from sb3_blocks.training.progress import Heartbeat, format_duration
 
     if args.suite:
         envs = [(label, env_id) for label, env_id, _, _ in SUITES[args.suite]]
@@ -75,22 +106,39 @@ def main(argv: Optional[List[str]] = None) -> int:
     else:
         envs = [(env_id, env_id) for env_id in args.env]
         paper = None
+    width = max(len(label) for label, _ in envs)
     try:
+        model_path = model_argument(args.model)  # a pretrained model's name -> its model.zip
         env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
-        rows = evaluate_suite(
-            args.model,
-            envs,
-            episodes=args.episodes,
-            seeds=args.seeds,
-            deterministic=args.deterministic,
-            save_video=args.save_video,
-            output=args.output,
-            device=args.device,
-            paper=paper,
-            video_size=args.video_size,
-            max_steps=args.max_steps,
-            env_kwargs=env_kwargs,
-        )
+        rows: List[Dict[str, Any]] = []
+        for index, (label, env_id) in enumerate(envs, start=1):
+            started = time.monotonic()
+            position = f"[{index}/{len(envs)}]"
+
+            def running(label: str = label, position: str = position, started: float = started) -> str:
+                return f"{position} {label}: running for {format_duration(time.monotonic() - started)}"
+
+            # One env per call, so that a line (and the results files) follow each env.
+            with Heartbeat(running, interval=args.progress_interval):
+                rows += evaluate_suite(
+                    model_path,
+                    [(label, env_id)],
+                    episodes=args.episodes,
+                    seeds=args.seeds,
+                    deterministic=args.deterministic,
+                    save_video=args.save_video,
+                    output=args.output,
+                    device=args.device,
+                    paper=paper,
+                    video_size=args.video_size,
+                    max_steps=args.max_steps,
+                    env_kwargs=env_kwargs,
+                )
+            write_results(rows, args.output, model_path, paper)
+            print(
+                f"{position} {summary_line(rows[-1], width)}  ({format_duration(time.monotonic() - started)})",
+                flush=True,
+            )
         if args.suite == "generalisation":
             plot_generalisation({args.model: rows}, os.path.join(args.output, "generalisation.png"))
             with open(os.path.join(args.output, "results.md"), "a") as file:
@@ -98,7 +146,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.attention:
             import numpy as np
 
-            model = load_model(args.model, args.device)
+            model = load_model(model_path, args.device)
             for label, env_id in envs:
                 env = make_env(env_id, **env_kwargs)
                 maps = attention_maps(policy_for(model, env.observation_space), env, seed=args.seeds[0])
@@ -108,12 +156,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (EvaluationError, ValueError, TypeError) as error:  # TypeError: an unknown env kwarg
         print(f"error: {str(error).splitlines()[0]}", file=sys.stderr)
         return 2
-    width = max(len(r["label"]) for r in rows)
-    for row in rows:
-        print(
-            f"{row['label']:<{width}}  success {row['success_rate']:.2f} +- {row['success_std']:.2f}  "
-            f"return {row['mean_return']:.1f}  length {row['mean_length']:.0f}"
-        )
     print(f"results: {os.path.join(args.output, 'results.md')}")
     return 0
 

@@ -7,7 +7,14 @@ Without ``--env`` or ``--curriculum`` it runs seed 000's curriculum
     python -m sb3_blocks.train --eval-freq 5000 -params batch_size:512 learning_rate:5e-4 \\
       --env FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     python -m sb3_blocks.train --resume logs/sac/paper_1 -n 100000   # 100k more steps
-    python -m sb3_blocks.train -i models/first_stage/model.zip --start-stage 1   # on from stage 2
+    python -m sb3_blocks.train -i first_stage --start-stage 1   # on from stage 2, the pretrained model
+
+Config files are found in this order: the path given with ``-conf`` / ``--curriculum``, the
+checkout's top-level ``hyperparams/``, then the copy installed with the package.  At the
+default ``--verbose 1`` a status line (steps, steps/s, episodes, rolling training success,
+stage, ETA) is printed every ``--progress-interval`` seconds.  Model zips, replay buffers and
+checkpoints are pickles, and hyperparameter files are evaluated as Python: use only files
+you trust.
 """
 
 from __future__ import annotations
@@ -37,7 +44,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda (default: auto)")
     p.add_argument(
-        "-conf", "--conf-file", default=None, help="hyperparameter file, YAML or Python (default: hyperparams/ALGO.yml)"
+        "-conf",
+        "--conf-file",
+        default=None,
+        help="hyperparameter file, YAML or Python (default: hyperparams/ALGO.yml of the checkout, else the "
+        "installed copy)",
     )
     p.add_argument(
         "-params",
@@ -71,18 +82,29 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--keep-checkpoints", type=int, default=2, help="checkpoints kept (default: 2)")
     p.add_argument("-tb", "--tensorboard-log", default=None, help="tensorboard folder (default: the run's logs/)")
-    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
     p.add_argument(
-        "--curriculum", default=None, help="curriculum YAML file (default: hyperparams/curriculum/paper.yml)"
+        "--progress-interval",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="seconds between status lines at --verbose 1 (default: 30; 0: every step)",
+    )
+    p.add_argument(
+        "--curriculum",
+        default=None,
+        help="curriculum YAML file (default: hyperparams/curriculum/paper.yml of the checkout, else the "
+        "installed copy)",
     )
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
     p.add_argument(
         "-i",
         "--trained-agent",
         default=None,
-        metavar="MODEL_ZIP",
+        metavar="MODEL_ZIP_OR_NAME",
         help="start a new run from a saved model (weights, optimizers, alpha; not its replay buffer "
-        "nor its step count), e.g. models/first_stage/model.zip",
+        "nor its step count): a model zip, e.g. RUN_DIR/model.zip, or a pretrained model's name, e.g. "
+        "first_stage (an existing path wins)",
     )
     p.add_argument(
         "--start-stage",
@@ -91,7 +113,9 @@ def parser() -> argparse.ArgumentParser:
         help="curriculum stage to begin with (0-based; default 0), e.g. 1 to go on from a trained first stage",
     )
     p.add_argument("--save-video", action="store_true", help="write an mp4 per finished stage to RUN_DIR/videos")
-    p.add_argument("--verbose", type=int, default=1, help="0 quiet, 1 progress lines (default), 2 SB3 output")
+    p.add_argument(
+        "--verbose", type=int, default=1, help="0 quiet, 1 progress and status lines (default), 2 also SB3's output"
+    )
     p.add_argument(
         "--num-threads",
         type=int,

@@ -26,6 +26,7 @@ from typing import Any, Callable, Dict, List, Optional, Type
 import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import get_device
@@ -33,6 +34,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_blocks.envs import make_env, parse_env_id
+from sb3_blocks.resources import ResourceError, config_file, hyperparams_dir, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import (
     ConfigError,
@@ -46,10 +48,13 @@ from sb3_blocks.training.config import (
     with_network,
 )
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, record_video
+from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 
-#: The repository's hyperparams/ folder (default config files).
-HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "hyperparams"
-DEFAULT_CURRICULUM = HYPERPARAMS_DIR / "curriculum" / "paper.yml"
+#: The folder of the default config files: a checkout's top-level ``hyperparams/``, else
+#: the copy installed with the package (see :mod:`sb3_blocks.resources`).
+HYPERPARAMS_DIR = hyperparams_dir()
+#: The default curriculum, relative to :data:`HYPERPARAMS_DIR`.
+DEFAULT_CURRICULUM = "curriculum/paper.yml"
 
 
 @dataclasses.dataclass
@@ -64,6 +69,9 @@ class TrainArgs:
     :param seed: random seed of the model and the envs
     :param device: ``auto``, ``cpu`` or ``cuda``
     :param conf_file: hyperparameter file (YAML or Python); default ``hyperparams/<algo>.yml``
+        (a checkout's, else the installed package's: see :mod:`sb3_blocks.resources`).  Strings
+        in it such as ``"dict(net_arch=[64])"`` are evaluated as Python expressions, and a
+        ``.py`` file is executed, as in rl-zoo3: use only config files you trust
     :param hyperparams: overrides of the config entry
     :param network: relational core of the graph policy (``gatv2``, ``deepset``, ``mhsa``,
         ``graph_network``, ``mlp``; see :mod:`sb3_blocks.models`), set in the entry's
@@ -76,16 +84,22 @@ class TrainArgs:
     :param save_freq: env steps between checkpoints (0: only at stage ends and at the end)
     :param keep_checkpoints: checkpoints kept
     :param tensorboard_log: tensorboard root (default: the run's ``logs/``)
-    :param progress: show a progress bar
+    :param progress: show SB3's progress bar (the status lines of ``verbose`` 1 stay on)
+    :param progress_interval: seconds of wall time between status lines at ``verbose`` >= 1
+        (steps, steps per second, episodes, rolling training success, stage, ETA; see
+        :class:`~sb3_blocks.training.progress.ProgressCallback`); 0 prints one per step
     :param curriculum: curriculum file; default (no ``env``) ``hyperparams/curriculum/paper.yml``
+        (looked up as ``conf_file`` is)
     :param resume: a run folder to continue
-    :param trained_agent: a saved model (``.zip``) whose policy, optimizers and alpha the new
-        run starts from (rl-zoo3's ``-i``); its replay buffer and step count are not taken
-        over: the run counts its own steps from 0
+    :param trained_agent: a saved model (``.zip``), or the name of a pretrained model (see
+        :func:`sb3_blocks.pretrained_models`), whose policy, optimizers and alpha the new run
+        starts from (rl-zoo3's ``-i``); its replay buffer and step count are not taken over:
+        the run counts its own steps from 0.  A model zip is a pickle: load only trusted ones
     :param start_stage: index of the curriculum stage the run begins with (the earlier ones
         are recorded as skipped in the stage history)
     :param save_video: write an mp4 of the deterministic policy at each stage end
-    :param verbose: 0 quiet, 1 progress lines, 2 SB3 debug
+    :param verbose: 0 quiet, 1 progress lines (events and a status line every
+        ``progress_interval`` seconds), 2 also SB3's own output
     """
 
     algo: Optional[str] = None
@@ -105,6 +119,7 @@ class TrainArgs:
     keep_checkpoints: int = 2
     tensorboard_log: Optional[str] = None
     progress: bool = False
+    progress_interval: float = DEFAULT_INTERVAL
     curriculum: Optional[str] = None
     resume: Optional[str] = None
     trained_agent: Optional[str] = None
@@ -386,6 +401,16 @@ class Trainer:
         self._log(f"video {out}")
         return out
 
+    def status_callback(self) -> Optional[ProgressCallback]:
+        """The callback of the status lines (None below ``verbose`` 1), one for the whole run."""
+        if self.args.verbose < 1:
+            return None
+        return ProgressCallback(
+            self.total_timesteps,
+            interval=self.args.progress_interval,
+            stage=lambda: f"{self.stage} ({self.current.name})",
+        )
+
     def run(self) -> Path:
         """Train until the budget is spent or the curriculum is complete."""
         self._begin_stage()
@@ -395,11 +420,13 @@ class Trainer:
             f"{self.curriculum.eval_freq} steps"
         )
         callback = CurriculumCallback(self, save_freq=self.args.save_freq)
+        status = self.status_callback()
         try:
             while self.model.num_timesteps < self.total_timesteps:
                 remaining = self.total_timesteps - self.model.num_timesteps
+                callbacks: BaseCallback = callback if status is None else CallbackList([callback, status])
                 self.model.learn(
-                    remaining, callback=callback, reset_num_timesteps=False, progress_bar=self.args.progress
+                    remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
                 )
                 if not callback.advance:
                     break
@@ -431,7 +458,7 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
         check_env_id(args.env)
         curriculum = Curriculum.single(args.env, env_kwargs, eval_env_kwargs)
     else:
-        curriculum = Curriculum.from_file(args.curriculum or str(DEFAULT_CURRICULUM))
+        curriculum = Curriculum.from_file(config_file(args.curriculum, DEFAULT_CURRICULUM))
         for stage in curriculum.stages:
             stage.env_kwargs = {**env_kwargs, **stage.env_kwargs, **args.env_kwargs}
             stage.eval_env_kwargs = {**eval_env_kwargs, **stage.eval_env_kwargs}
@@ -444,20 +471,41 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
 
 
 def _trained_agent_path(path: Optional[str]) -> Optional[Path]:
-    """The model file of ``-i`` (SB3's ``load`` also accepts it without ``.zip``)."""
+    """The model file of ``-i``: an existing file (SB3's ``load`` also accepts it without
+    ``.zip``) wins, else the name of a pretrained model.
+
+    :param path: the ``-i`` argument, or None
+    :raises ConfigError: for a missing file or an unknown pretrained model's name
+    """
     if path is None:
         return None
+    try:
+        path = model_argument(path)
+    except ResourceError as error:
+        raise ConfigError(f"trained agent not found: {error}") from error
     for candidate in (Path(path), Path(f"{path}.zip")):
         if candidate.is_file():
             return candidate
-    raise ConfigError(f"trained agent not found: {path} (give a model .zip, e.g. RUN_DIR/model.zip)")
+    raise ConfigError(
+        f"trained agent not found: {path} (give a model .zip, e.g. RUN_DIR/model.zip, or a pretrained model's name)"
+    )
 
 
 def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> None:
     """Load the saved model at ``path`` into ``model``: policy (target networks and running
     statistics included), optimizer states and alpha; the step counters restart at 0 and the
     replay buffer stays empty.  A model for another number of blocks fits as long as the
-    policy's parameters do not depend on it (the graph policy)."""
+    policy's parameters do not depend on it (the graph policy).
+
+    Security: the model zip is a pickle, and loading it runs the code it holds; start only
+    from models you trust.
+
+    :param model: the new run's model, which receives the state
+    :param path: the saved model's zip
+    :param algo_class: the algorithm of both
+    :param device: torch device to load onto
+    :raises ConfigError: when the zip cannot be loaded or does not fit ``model``'s policy
+    """
     try:
         source = ckpt.load_networks(algo_class, path, device)
     except Exception as error:
@@ -483,12 +531,12 @@ def start(args: TrainArgs) -> Trainer:
     if args.algo not in algos:
         raise ConfigError(f"unknown algo {args.algo!r}; valid: {', '.join(sorted(algos))}")
     algo_class = algos[args.algo]
-    conf_file = args.conf_file or str(HYPERPARAMS_DIR / f"{args.algo}.yml")
+    conf_file = config_file(args.conf_file, f"{args.algo}.yml")
     data = load_file(conf_file)
     stages = (
         [args.env]
         if args.env
-        else [s.env for s in Curriculum.from_file(args.curriculum or str(DEFAULT_CURRICULUM)).stages]
+        else [s.env for s in Curriculum.from_file(config_file(args.curriculum, DEFAULT_CURRICULUM)).stages]
     )
     if not 0 <= args.start_stage < len(stages):
         raise ConfigError(
@@ -563,7 +611,17 @@ def start(args: TrainArgs) -> Trainer:
 
 
 def resume(args: TrainArgs) -> Trainer:
-    """Reopen a run folder at its latest complete checkpoint."""
+    """Reopen a run folder at its latest complete checkpoint: the newest one whose files
+    match the SHA-256 hashes of its manifest (see :mod:`sb3_blocks.training.checkpoint`).
+
+    Security: the checkpoint's model zip and replay buffer are pickles, and loading them runs
+    the code they hold; the hashes show that the files are intact, not who wrote them, so
+    resume only runs you trust.
+
+    :param args: the run's arguments (``resume`` is the run folder)
+    :raises ConfigError: for a missing or foreign run folder, or flags that contradict the run
+    :raises CheckpointError: when no complete checkpoint fits
+    """
     run_dir = Path(args.resume or "")
     if not run_dir.is_dir():
         raise ConfigError(f"resume folder not found: {run_dir}")
