@@ -13,6 +13,13 @@ The folder is assembled under a temporary name and renamed into place, so a run 
 any moment leaves either a complete checkpoint or a temporary folder that is ignored (and
 removed by the next save).  :func:`latest_checkpoint` returns the newest folder whose files
 match its manifest.
+
+Security: ``model.zip`` and ``replay_buffer.pkl`` are pickles, and loading them (``--resume``,
+:func:`load_networks`) runs the code they hold: resume only from checkpoints you trust.  The
+manifest's SHA-256 hashes, which :func:`latest_checkpoint` checks before ``--resume`` uses a
+checkpoint (a checkpoint that does not match is skipped for the next older one), detect a
+truncated or damaged file: integrity, not authenticity, since whoever can change the files
+can rewrite the manifest as well.
 """
 
 from __future__ import annotations
@@ -202,5 +209,14 @@ WITHOUT_BUFFER: Dict[str, Any] = {
 
 def load_networks(algo_class: Type[BaseAlgorithm], path: Path, device: str = "cpu") -> BaseAlgorithm:
     """``algo_class.load(path)`` without an env and without allocating its replay buffer:
-    policy, optimizers and alpha, for evaluation or to start another run from."""
+    policy, optimizers and alpha, for evaluation or to start another run from.
+
+    Security: a model zip is a pickle, and loading it runs the code it holds; load only
+    files you trust.  Nothing here checks where the file came from.
+
+    :param algo_class: the algorithm the zip was saved by (e.g. ``SAC``)
+    :param path: the model zip
+    :param device: torch device to load onto
+    :return: the loaded algorithm, with a one-slot replay buffer of SB3's default class
+    """
     return algo_class.load(path, device=device, custom_objects=WITHOUT_BUFFER)

@@ -15,6 +15,11 @@ Besides the algorithm's constructor arguments an entry may hold these keys:
 * ``env_kwargs``: constructor arguments of the training env;
 * ``eval_env_kwargs``: constructor arguments of the evaluation env (default: none, so
   training-only help such as ``p_start_in_gripper`` does not flatter the evaluation).
+
+Security: as in rl-zoo3, hyperparameter files are code.  String values (and ``-params``
+overrides) are evaluated as Python expressions with ``eval`` (the namespace is small but
+holds ``torch``, so it is no sandbox), dotted paths are imported, and a ``.py`` config is
+executed: use only config files you trust.
 """
 
 from __future__ import annotations
