@@ -68,6 +68,21 @@ def hyperparams_dir() -> Path:
     return data_dir("hyperparams")
 
 
+def shipped_path(given: str, folder: str) -> Optional[Path]:
+    """``folder/REST`` (e.g. ``models/first_stage/model.zip``) in the shipped files (see
+    :func:`data_dir`) if ``given`` starts with ``folder`` and that file or folder exists.
+
+    :param given: a relative path as the README writes it
+    :param folder: ``hyperparams`` or ``models``
+    """
+    parts = Path(given).parts
+    if len(parts) > 1 and parts[0] == folder:
+        candidate = data_dir(folder).joinpath(*parts[1:])
+        if candidate.exists():
+            return candidate
+    return None
+
+
 def config_file(given: Optional[str], default: str) -> str:
     """The config file to read for a ``-conf`` / ``--curriculum`` argument.
 
@@ -86,12 +101,8 @@ def config_file(given: Optional[str], default: str) -> str:
         return str(hyperparams_dir() / default)
     if os.path.isfile(given):
         return given
-    parts = Path(given).parts
-    if len(parts) > 1 and parts[0] == "hyperparams":
-        shipped = hyperparams_dir().joinpath(*parts[1:])
-        if shipped.is_file():
-            return str(shipped)
-    return given
+    shipped = shipped_path(given, "hyperparams")
+    return str(shipped) if shipped is not None and shipped.is_file() else given
 
 
 def pretrained_models() -> Dict[str, Path]:
@@ -121,16 +132,20 @@ def looks_like_name(value: str) -> bool:
 
 
 def model_argument(value: str) -> str:
-    """A ``--model`` / ``-i`` argument as a path: an existing file or folder wins; else a bare
-    name of a pretrained model gives its ``model.zip``; else the argument unchanged (the
-    loader then says it is missing).
+    """A ``--model`` / ``-i`` argument as a path: an existing file or folder wins; else a path
+    under ``models/`` as the README writes it (``models/first_stage/model.zip``) is looked up
+    in the shipped files (see :func:`shipped_path`), and a bare name of a pretrained model
+    gives its ``model.zip``; else the argument unchanged (the loader then says it is missing).
 
     :param value: a model zip, a run folder or a pretrained model's name
     :raises ResourceError: for a bare name that is neither a file nor a pretrained model
     """
-    if os.path.exists(value) or os.path.isfile(f"{value}.zip") or not looks_like_name(value):
+    if os.path.exists(value) or os.path.isfile(f"{value}.zip"):
         return value
-    return str(pretrained_path(value))
+    shipped = shipped_path(value, "models")
+    if shipped is not None:
+        return str(shipped)
+    return str(pretrained_path(value)) if looks_like_name(value) else value
 
 
 def load_pretrained(name: str, device: str = "cpu") -> Any:

@@ -105,6 +105,10 @@ def test_an_existing_file_wins_over_a_name(tmp_path, monkeypatch):
     (tmp_path / "first_stage").mkdir()
     assert resources.model_argument("first_stage") == "first_stage"
     assert resources.model_argument("in_gripper_carry") == str(ROOT / "models" / "in_gripper_carry" / "model.zip")
+    # The README's models/ paths work from any folder too.
+    readme_path = "models/first_stage/model.zip"
+    assert resources.model_argument(readme_path) == str(ROOT / "models" / "first_stage" / "model.zip")
+    assert resources.model_argument("models/nope/model.zip") == "models/nope/model.zip"
 
 
 def test_train_starts_from_a_pretrained_name(tmp_path):
