@@ -95,7 +95,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from sb3_blocks.envs import make_env
     from sb3_blocks.evaluation import SUITES, EvaluationError, evaluate_suite, load_model, policy_for
     from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_generalisation
-    from sb3_blocks.evaluation.suite import curve_table, write_results
+    from sb3_blocks.evaluation.suite import curve_table
     from sb3_blocks.resources import model_argument
     from sb3_blocks.training.config import parse_overrides
     from sb3_blocks.training.progress import Heartbeat, format_duration
@@ -110,34 +110,33 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         model_path = model_argument(args.model)  # a pretrained model's name -> its model.zip
         env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
-        rows: List[Dict[str, Any]] = []
-        for index, (label, env_id) in enumerate(envs, start=1):
-            started = time.monotonic()
-            position = f"[{index}/{len(envs)}]"
+        current = {"index": 1, "started": time.monotonic()}
 
-            def running(label: str = label, position: str = position, started: float = started) -> str:
-                return f"{position} {label}: running for {format_duration(time.monotonic() - started)}"
+        def running() -> str:
+            index = int(current["index"])
+            elapsed = format_duration(time.monotonic() - current["started"])
+            return f"[{index}/{len(envs)}] {envs[index - 1][0]}: running for {elapsed}"
 
-            # One env per call, so that a line (and the results files) follow each env.
-            with Heartbeat(running, interval=args.progress_interval):
-                rows += evaluate_suite(
-                    model_path,
-                    [(label, env_id)],
-                    episodes=args.episodes,
-                    seeds=args.seeds,
-                    deterministic=args.deterministic,
-                    save_video=args.save_video,
-                    output=args.output,
-                    device=args.device,
-                    paper=paper,
-                    video_size=args.video_size,
-                    max_steps=args.max_steps,
-                    env_kwargs=env_kwargs,
-                )
-            write_results(rows, args.output, model_path, paper)
-            print(
-                f"{position} {summary_line(rows[-1], width)}  ({format_duration(time.monotonic() - started)})",
-                flush=True,
+        def finished(row: Dict[str, Any]) -> None:
+            elapsed = format_duration(time.monotonic() - current["started"])
+            print(f"[{current['index']}/{len(envs)}] {summary_line(row, width)}  ({elapsed})", flush=True)
+            current.update(index=int(current["index"]) + 1, started=time.monotonic())
+
+        with Heartbeat(running, interval=args.progress_interval):
+            rows = evaluate_suite(
+                model_path,
+                envs,
+                episodes=args.episodes,
+                seeds=args.seeds,
+                deterministic=args.deterministic,
+                save_video=args.save_video,
+                output=args.output,
+                device=args.device,
+                paper=paper,
+                video_size=args.video_size,
+                max_steps=args.max_steps,
+                env_kwargs=env_kwargs,
+                on_row=finished,
             )
         if args.suite == "generalisation":
             plot_generalisation({args.model: rows}, os.path.join(args.output, "generalisation.png"))

@@ -24,7 +24,7 @@ import dataclasses
 import json
 import os
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -211,6 +211,7 @@ def evaluate_suite(
     video_size: int = 320,
     max_steps: Optional[int] = None,
     env_kwargs: Optional[Dict[str, Any]] = None,
+    on_row: Optional[Callable[[Dict[str, Any]], None]] = None,
 ) -> List[Dict[str, Any]]:
     """Evaluate one model on ``env_ids`` (``(label, id)`` pairs); write ``results.md``,
     ``results.csv``, ``results.json`` and, with ``save_video``, ``<label>.mp4`` to ``output``.
@@ -228,6 +229,8 @@ def evaluate_suite(
     :param max_steps: cut episodes after this many steps (default: the env's limit, 50 N)
     :param env_kwargs: constructor arguments of every evaluation env (e.g.
         ``{"p_start_in_gripper": 1.0}``); recorded in ``results.json``
+    :param on_row: called with each env's summary as soon as that env is done; the results
+        files are rewritten after every env too, so a long suite that is stopped keeps them
     :return: one summary dict per env
     """
     if episodes < 1 or not seeds:
@@ -255,7 +258,9 @@ def evaluate_suite(
 
             row["video"] = write_video(frames, os.path.join(output, f"{_slug(label)}.mp4"))
         rows.append(row)
-    write_results(rows, output, model_path, paper)
+        write_results(rows, output, model_path, paper)
+        if on_row is not None:
+            on_row(row)
     return rows
 
 
