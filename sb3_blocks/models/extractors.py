@@ -9,7 +9,7 @@ The network of seed 000 (section 5.2, Table 2).  With nodes :math:`X_i` from
     e_{ij}^{(t, k)} &= a^{(t, k)\top} \operatorname{LeakyReLU}_{0.2}
         \big(W_r^{(t, k)} h_i^{(t)} + W_l^{(t, k)} h_j^{(t)} + b_r + b_l\big) \\
     \alpha_{ij}^{(t, k)} &= \frac{m_j \exp e_{ij}^{(t, k)}}{\sum_{j'} m_{j'} \exp e_{ij'}^{(t, k)}} \\
-    h_i^{(t+1)} &= \sigma\Big(\operatorname{LN}\big(m_i \big(\big\Vert_{k=1}^{H}
+    h_i^{(t+1)} &= [h_i^{(t)}] + \sigma\Big(\operatorname{LN}\big(m_i \big(\big\Vert_{k=1}^{H}
         \textstyle\sum_j \alpha_{ij}^{(t, k)} (W_l^{(t, k)} h_j^{(t)} + b_l) + b^{(t)}\big)\big)\Big),
         \qquad t = 0 .. T-1 \\
     z &= \sum_i \operatorname{softmax}_i\big(m_i,\, w_g^\top h_i^{(T)}\big)\, \big(W_p h_i^{(T)} + b_p\big)
@@ -18,8 +18,9 @@ The network of seed 000 (section 5.2, Table 2).  With nodes :math:`X_i` from
 sample: a padded node (:math:`m_j = 0`) sends nothing, receives nothing and is left out
 of the pooling, so its values never reach a real node; ``LN`` is LayerNorm, applied after
 every round; :math:`\sigma` the activation, LeakyReLU by default; ``T = 3`` rounds with
-unshared weights, ``H = 4`` heads of 16 channels, concatenated; all sizes 64).  Pooling may instead be the
-masked mean, max or sum of the :math:`h_i^{(T)}`.
+unshared weights, ``H = 4`` heads of 16 channels, concatenated; all sizes 64; the bracketed
+residual term :math:`[h_i^{(t)}]` only with ``residual=True``, not in Table 2).  Pooling may
+instead be the masked mean, max or sum of the :math:`h_i^{(T)}`.
 
 Two backends compute this:
 
@@ -558,6 +559,12 @@ class DenseGraphNetwork(nn.Module):
     :param activation_fn: activation class (instantiated without arguments)
     :param negative_slope: LeakyReLU slope inside the attention
     :param n_ensemble: number of independent copies ``K`` (batched)
+    :param residual: add each round's input to its output,
+        :math:`h^{(t+1)} = h^{(t)} + \sigma(\operatorname{LN}(\ldots))` (no parameters).  Without
+        it, a round whose attention does not depend on the target node (GATv2 in the linear
+        part of its LeakyReLU) gives every node the same output, and after a few rounds the
+        pooling sees identical nodes: measured on the first-stage model with two blocks
+        (BENCHMARKS.md, run ledger).  Off by default (Table 2 and the saved models have none)
 
     Shapes:
         - **input:** nodes ``(B, N, in_channels)`` or ``(K, B, N, in_channels)``,
@@ -578,12 +585,14 @@ class DenseGraphNetwork(nn.Module):
         activation_fn: Type[nn.Module] = nn.LeakyReLU,
         negative_slope: float = 0.2,
         n_ensemble: int = 1,
+        residual: bool = False,
     ) -> None:
         super().__init__()
         self.in_channels = _check_positive("in_channels", in_channels)
         self.embed_dim = _check_positive("embed_dim", embed_dim)
         self.n_rounds = _check_positive("n_rounds", n_rounds)
         self.heads = _check_positive("heads", heads)
+        self.residual = bool(residual)
         self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
         self.shared_rounds = bool(shared_rounds)
         head_dim = _round_sizes(embed_dim, heads, concat)
@@ -614,7 +623,8 @@ class DenseGraphNetwork(nn.Module):
         for t in range(self.n_rounds):
             layer = 0 if self.shared_rounds else t
             norm = None if self.norms is None else self.norms[layer]
-            h = self.convs[layer](h, mask, norm=norm, activation=self.act)  # conv, LayerNorm, activation
+            out = self.convs[layer](h, mask, norm=norm, activation=self.act)  # conv, LayerNorm, activation
+            h = h + out if self.residual else out
         return self.pool(h, mask)
 
 
@@ -645,6 +655,7 @@ class PyGGraphNetwork(nn.Module):
         activation_fn: Type[nn.Module] = nn.LeakyReLU,
         negative_slope: float = 0.2,
         n_ensemble: int = 1,
+        residual: bool = False,
     ) -> None:
         super().__init__()
         from torch_geometric.nn import GATv2Conv, aggr
@@ -656,6 +667,7 @@ class PyGGraphNetwork(nn.Module):
         self.n_rounds = _check_positive("n_rounds", n_rounds)
         self.shared_rounds = bool(shared_rounds)
         self.n_ensemble = 1
+        self.residual = bool(residual)
         head_dim = _round_sizes(embed_dim, heads, concat)
         _choice("pooling", pooling, POOLINGS)
         self.embed = nn.Linear(in_channels, embed_dim)
@@ -697,10 +709,11 @@ class PyGGraphNetwork(nn.Module):
         h = self.act(self.embed(flat))
         for t in range(self.n_rounds):
             layer = 0 if self.shared_rounds else t
-            h = self.convs[layer](h, edge_index)
+            out = self.convs[layer](h, edge_index)
             if self.norms is not None:
-                h = self.norms[layer](h)
-            h = self.act(h)
+                out = self.norms[layer](out)
+            out = self.act(out)
+            h = h + out if self.residual else out
         return self.pool(h, batch, dim_size=batch_size).unsqueeze(0)
 
 
@@ -758,6 +771,8 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
     :param activation_fn: activation class (``nn.LeakyReLU``)
     :param negative_slope: LeakyReLU slope inside the GATv2 attention (0.2)
     :param backend: ``"dense"`` (default, fast) or ``"pyg"`` (torch-geometric layers)
+    :param residual: add each round's input to its output (see :class:`DenseGraphNetwork`;
+        False, as Table 2; ``hyperparams/sac.yml`` sets True)
     :param network: the message-passing core: ``"gatv2"`` (default, the network above),
         or, for ablations (:mod:`sb3_blocks.models.relational`), ``"deepset"`` (no
         interaction), ``"mhsa"`` (multi-head dot-product self-attention), ``"graph_network"``
@@ -795,6 +810,7 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
         backend: str = "dense",
         network: str = "gatv2",
         normalize_input: bool = False,
+        residual: bool = False,
         **network_kwargs: Any,
     ) -> None:
         graph = BlockGraph(observation_space, normalize=normalize_input)  # validates the space first
@@ -819,6 +835,7 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
             pooling=pooling,
             activation_fn=activation_fn,
             negative_slope=negative_slope,
+            residual=residual,
         )
 
     def forward(self, observations: Dict[str, Tensor]) -> Tensor:  # type: ignore[override]

@@ -67,6 +67,7 @@ GRAPH_KWARGS = (
     "activation_fn",
     "negative_slope",
     "backend",
+    "residual",
     # The network selector and the arguments of the relational ablations (sb3_blocks.models.relational).
     "network",
     "rho_layers",

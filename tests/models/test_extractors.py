@@ -196,3 +196,61 @@ def test_reset_parameters_restores_the_construction_time_xavier_bounds():
     expected = (6.0 / (64 + 64)) ** 0.5  # per projection: fan_in 64, fan_out H * C = 64
     for b, a in zip(before, after):
         assert 0.9 * expected < a <= expected + 1e-6 and 0.9 * expected < b <= expected + 1e-6
+
+
+def _pool_inputs(network: DenseGraphNetwork, x: torch.Tensor) -> torch.Tensor:
+    """The node embeddings that reach the pooling, ``(K, B, N, F)``."""
+    seen = []
+    handle = network.pool.register_forward_pre_hook(lambda _module, args: seen.append(args[0].detach()))
+    network(x)
+    handle.remove()
+    return seen[0]
+
+
+def test_residual_rounds_keep_the_nodes_apart_when_attention_ignores_the_target():
+    torch.manual_seed(0)
+    plain, residual = DenseGraphNetwork(28, embed_dim=16, heads=2), DenseGraphNetwork(28, embed_dim=16, heads=2)
+    residual.residual = True  # a residual network has no parameters of its own:
+    residual.load_state_dict(plain.state_dict(), strict=True)
+    with torch.no_grad():
+        for network in (plain, residual):
+            for conv in network.convs:
+                conv.att.zero_()  # every score 0: attention uniform whatever the target node
+    x = torch.randn(3, 2, 28)
+    h_plain, h_residual = _pool_inputs(plain, x), _pool_inputs(residual, x)
+    # Without the residual every node of a sample ends with the same embedding ...
+    torch.testing.assert_close(h_plain[:, :, 0], h_plain[:, :, 1], rtol=0, atol=1e-6)
+    # ... with it each keeps its own: the pooling (and the policy) can tell the blocks apart.
+    assert ((h_residual[:, :, 0] - h_residual[:, :, 1]).norm(dim=-1) > 0.1).all()
+    # The residual is the sum of the round outputs on top of the embedding.
+    embedded = residual.act(residual.embed(x.unsqueeze(0)))
+    assert not torch.allclose(h_residual, embedded)
+
+
+def test_residual_extractor_is_permutation_invariant_and_equals_the_pyg_backend():
+    env = FetchBlockConstructionEnv(n_blocks=3)
+    obs = _batch(env, n=3)
+    torch.manual_seed(1)
+    dense = GraphFeaturesExtractor(env.observation_space, embed_dim=16, residual=True)
+    pyg = GraphFeaturesExtractor(env.observation_space, embed_dim=16, residual=True, backend="pyg")
+    assert dense.gnn.residual and pyg.gnn.residual
+    with torch.no_grad():  # the same weights in both backends (layouts as in tests/models/test_graph.py)
+        from tests.models.test_graph import _copy_dense_into_pyg
+
+        _copy_dense_into_pyg(dense.gnn, pyg.gnn)
+    out = dense(obs)
+    torch.testing.assert_close(out, pyg(obs), rtol=1e-4, atol=1e-5)
+    order = [2, 0, 1]
+    permuted = {key: value.clone() for key, value in obs.items()}
+    blocks = obs["observation"][:, 10:].reshape(3, 3, 15)[:, order]
+    permuted["observation"][:, 10:] = blocks.reshape(3, 45)
+    for key in ("achieved_goal", "desired_goal"):
+        goals = obs[key][:, :9].reshape(3, 3, 3)[:, order]
+        permuted[key][:, :9] = goals.reshape(3, 9)
+    torch.testing.assert_close(dense(permuted), out, rtol=1e-5, atol=1e-5)
+
+
+def test_residual_does_not_apply_to_other_networks():
+    space = FetchBlockConstructionEnv(n_blocks=2).observation_space
+    with pytest.raises(ValueError, match="residual=True does not apply to network='deepset'"):
+        GraphFeaturesExtractor(space, network="deepset", residual=True)

@@ -290,3 +290,20 @@ def test_compiled_networks_match_eager(three_blocks):
     torch.testing.assert_close(a_c, a_e, rtol=1e-5, atol=1e-5)
     for x, y in zip(q_c, q_e):
         torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
+
+
+def test_residual_reaches_the_critics_and_survives_save_and_load(tmp_path):
+    kwargs = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], residual=True))
+    model = _her_model(policy_kwargs=kwargs)
+    networks = [model.actor.features_extractor.gnn, model.critic.q_net.gnn, model.critic_target.q_net.gnn]
+    assert [network.residual for network in networks] == [True, True, True]
+    model.learn(120)
+    model.save(tmp_path / "residual.zip")
+    loaded = SAC.load(tmp_path / "residual.zip", env=model.get_env(), device="cpu")
+    assert loaded.actor.features_extractor.gnn.residual and loaded.critic.q_net.gnn.residual
+    obs, _ = FetchBlockConstructionEnv(n_blocks=2).reset(seed=3)
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    # Parameter-free: the weights of a model without it fit (how -i starts a residual run from one).
+    plain = _her_model()
+    plain.policy.load_state_dict(model.policy.state_dict(), strict=True)
+    assert not np.array_equal(plain.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
