@@ -19,7 +19,8 @@ sample: a padded node (:math:`m_j = 0`) sends nothing, receives nothing and is l
 of the pooling, so its values never reach a real node; ``LN`` is LayerNorm, applied after
 every round; :math:`\sigma` the activation, LeakyReLU by default; ``T = 3`` rounds with
 unshared weights, ``H = 4`` heads of 16 channels, concatenated; all sizes 64; the bracketed
-residual term :math:`[h_i^{(t)}]` only with ``residual=True``, not in Table 2).  Pooling may
+residual term :math:`[h_i^{(t)}]` only with ``residual=True``, as :math:`[\gamma_t h_i^{(t)}]`
+with ``residual="gated"``, neither in Table 2).  Pooling may
 instead be the masked mean, max or sum of the :math:`h_i^{(T)}`.
 
 Two backends compute this:
@@ -42,7 +43,7 @@ Every weight matrix is Xavier-uniform initialised (section 7.2.1), biases are ze
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Type
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Type, Union
 
 import torch
 import torch.nn.functional as F
@@ -529,6 +530,13 @@ class DensePooling(nn.Module):
         return f"{self.__class__.__name__}({self.channels}, pooling={self.pooling!r}, n_ensemble={self.n_ensemble})"
 
 
+def _check_residual(value: Any) -> Union[bool, str]:
+    """``residual`` as ``False``, ``True`` or ``"gated"``."""
+    if value is False or value is True or value == "gated":
+        return value if isinstance(value, str) else bool(value)
+    raise ValueError(f"residual must be False, True or 'gated', got {value!r}")
+
+
 def _round_sizes(embed_dim: int, heads: int, concat: bool) -> int:
     """Per-head size so that every round outputs ``embed_dim`` channels."""
     if concat:
@@ -559,12 +567,16 @@ class DenseGraphNetwork(nn.Module):
     :param activation_fn: activation class (instantiated without arguments)
     :param negative_slope: LeakyReLU slope inside the attention
     :param n_ensemble: number of independent copies ``K`` (batched)
-    :param residual: add each round's input to its output,
-        :math:`h^{(t+1)} = h^{(t)} + \sigma(\operatorname{LN}(\ldots))` (no parameters).  Without
-        it, a round whose attention does not depend on the target node (GATv2 in the linear
-        part of its LeakyReLU) gives every node the same output, and after a few rounds the
-        pooling sees identical nodes: measured on the first-stage model with two blocks
-        (BENCHMARKS.md, run ledger).  Off by default (Table 2 and the saved models have none)
+    :param residual: add each round's input to its output: ``True``,
+        :math:`h^{(t+1)} = h^{(t)} + \sigma(\operatorname{LN}(\ldots))` (no parameters), or
+        ``"gated"``, :math:`h^{(t+1)} = \gamma_t h^{(t)} + \sigma(\operatorname{LN}(\ldots))` with
+        one learned scalar :math:`\gamma_t` per round (and ensemble member) that starts at 0,
+        so that the network starts as the one without residual and a model trained without
+        it goes on with its function intact.  Without a residual, a round whose attention
+        does not depend on the target node (GATv2 in the linear part of its LeakyReLU)
+        gives every node the same output, and after a few rounds the pooling sees identical
+        nodes: measured on the first-stage model with two blocks (BENCHMARKS.md, "Past one
+        block").  ``False`` by default (Table 2 and the saved models have none)
 
     Shapes:
         - **input:** nodes ``(B, N, in_channels)`` or ``(K, B, N, in_channels)``,
@@ -585,14 +597,14 @@ class DenseGraphNetwork(nn.Module):
         activation_fn: Type[nn.Module] = nn.LeakyReLU,
         negative_slope: float = 0.2,
         n_ensemble: int = 1,
-        residual: bool = False,
+        residual: Union[bool, str] = False,
     ) -> None:
         super().__init__()
         self.in_channels = _check_positive("in_channels", in_channels)
         self.embed_dim = _check_positive("embed_dim", embed_dim)
         self.n_rounds = _check_positive("n_rounds", n_rounds)
         self.heads = _check_positive("heads", heads)
-        self.residual = bool(residual)
+        self.residual = _check_residual(residual)
         self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
         self.shared_rounds = bool(shared_rounds)
         head_dim = _round_sizes(embed_dim, heads, concat)
@@ -607,6 +619,8 @@ class DenseGraphNetwork(nn.Module):
         )
         self.act = activation_fn()
         self.pool = DensePooling(embed_dim, pooling, n_ensemble)
+        #: gamma_t of ``residual="gated"``, ``(rounds, K)``, starting at 0.
+        self.residual_gate = nn.Parameter(torch.zeros(n_layers, n_ensemble)) if self.residual == "gated" else None
 
     def reset_parameters(self) -> None:
         # Each child resets its own parameters (a DenseGATv2Conv sizes the Xavier bound of
@@ -615,6 +629,8 @@ class DenseGraphNetwork(nn.Module):
         children: List[Any] = [self.embed, *self.convs, *(self.norms or ()), self.pool]
         for child in children:
             child.reset_parameters()
+        if self.residual_gate is not None:
+            nn.init.zeros_(self.residual_gate)
 
     def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
         if x.dim() == 3:
@@ -624,7 +640,10 @@ class DenseGraphNetwork(nn.Module):
             layer = 0 if self.shared_rounds else t
             norm = None if self.norms is None else self.norms[layer]
             out = self.convs[layer](h, mask, norm=norm, activation=self.act)  # conv, LayerNorm, activation
-            h = h + out if self.residual else out
+            if self.residual_gate is not None:
+                h = out + self.residual_gate[layer].view(-1, 1, 1, 1) * h
+            else:
+                h = h + out if self.residual else out
         return self.pool(h, mask)
 
 
@@ -655,7 +674,7 @@ class PyGGraphNetwork(nn.Module):
         activation_fn: Type[nn.Module] = nn.LeakyReLU,
         negative_slope: float = 0.2,
         n_ensemble: int = 1,
-        residual: bool = False,
+        residual: Union[bool, str] = False,
     ) -> None:
         super().__init__()
         from torch_geometric.nn import GATv2Conv, aggr
@@ -667,7 +686,7 @@ class PyGGraphNetwork(nn.Module):
         self.n_rounds = _check_positive("n_rounds", n_rounds)
         self.shared_rounds = bool(shared_rounds)
         self.n_ensemble = 1
-        self.residual = bool(residual)
+        self.residual = _check_residual(residual)
         head_dim = _round_sizes(embed_dim, heads, concat)
         _choice("pooling", pooling, POOLINGS)
         self.embed = nn.Linear(in_channels, embed_dim)
@@ -688,6 +707,7 @@ class PyGGraphNetwork(nn.Module):
             self.pool = {"mean": aggr.MeanAggregation, "max": aggr.MaxAggregation, "sum": aggr.SumAggregation}[
                 pooling
             ]()
+        self.residual_gate = nn.Parameter(torch.zeros(n_layers)) if self.residual == "gated" else None
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -698,6 +718,8 @@ class PyGGraphNetwork(nn.Module):
                     nn.init.zeros_(module.bias)
         for conv in self.convs:
             getattr(conv, "reset_parameters")()  # noqa: B009  (glorot weights and attention, zero biases)
+        if self.residual_gate is not None:
+            nn.init.zeros_(self.residual_gate)
 
     def forward(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
         if x.dim() == 4:
@@ -713,7 +735,10 @@ class PyGGraphNetwork(nn.Module):
             if self.norms is not None:
                 out = self.norms[layer](out)
             out = self.act(out)
-            h = h + out if self.residual else out
+            if self.residual_gate is not None:
+                h = out + self.residual_gate[layer] * h
+            else:
+                h = h + out if self.residual else out
         return self.pool(h, batch, dim_size=batch_size).unsqueeze(0)
 
 
@@ -771,8 +796,8 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
     :param activation_fn: activation class (``nn.LeakyReLU``)
     :param negative_slope: LeakyReLU slope inside the GATv2 attention (0.2)
     :param backend: ``"dense"`` (default, fast) or ``"pyg"`` (torch-geometric layers)
-    :param residual: add each round's input to its output (see :class:`DenseGraphNetwork`;
-        False, as Table 2; ``hyperparams/sac.yml`` sets True)
+    :param residual: add each round's input to its output: ``False`` (Table 2), ``True`` or
+        ``"gated"`` (see :class:`DenseGraphNetwork`)
     :param network: the message-passing core: ``"gatv2"`` (default, the network above),
         or, for ablations (:mod:`sb3_blocks.models.relational`), ``"deepset"`` (no
         interaction), ``"mhsa"`` (multi-head dot-product self-attention), ``"graph_network"``
@@ -810,7 +835,7 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
         backend: str = "dense",
         network: str = "gatv2",
         normalize_input: bool = False,
-        residual: bool = False,
+        residual: Union[bool, str] = False,
         **network_kwargs: Any,
     ) -> None:
         graph = BlockGraph(observation_space, normalize=normalize_input)  # validates the space first

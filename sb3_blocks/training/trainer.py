@@ -153,16 +153,65 @@ def next_run_dir(log_folder: str, algo: str, name: str) -> Path:
     return root / f"{name}_{max(taken, default=0) + 1}"
 
 
+#: Parameters a target may have that its source lacks: they keep their initial values (the
+#: zero gates of ``residual="gated"``, with which the network computes what it did without).
+NEW_PARAMETER_SUFFIXES = ("residual_gate",)
+
+
+def _is_new_parameter(name: str) -> bool:
+    return name.rsplit(".", 1)[-1] in NEW_PARAMETER_SUFFIXES
+
+
+def _load_policy(source: Any, target: Any) -> None:
+    missing, unexpected = target.load_state_dict(source.state_dict(), strict=False)
+    wrong = [key for key in missing if not _is_new_parameter(key)] + list(unexpected)
+    if wrong:
+        raise KeyError(f"state dict keys that do not match: {', '.join(wrong[:5])}")
+
+
+def _load_optimizer(source: Any, target: Any, source_module: Any, target_module: Any) -> None:
+    """Optimizer state by parameter name, so that a target with extra (new) parameters gets
+    the source's moments for every parameter they share and fresh ones for the others."""
+    source_names = [name for name, _ in source_module.named_parameters()]
+    target_names = [name for name, _ in target_module.named_parameters()]
+    if source_names == target_names:
+        target.load_state_dict(source.state_dict())
+        return
+    extra = [name for name in target_names if name not in source_names]
+    if [name for name in source_names if name not in target_names] or not all(map(_is_new_parameter, extra)):
+        raise KeyError(f"optimizer parameters that do not match: {sorted(set(source_names) ^ set(target_names))[:5]}")
+    state = source.state_dict()
+    if len(state["param_groups"]) != 1 or len(target.param_groups) != 1:
+        raise KeyError("cannot map optimizer state with several parameter groups onto new parameters")
+    index = {name: i for i, name in enumerate(source_names)}
+    remapped = {
+        new: state["state"][index[name]] for new, name in enumerate(target_names) if index.get(name) in state["state"]
+    }
+    group = dict(state["param_groups"][0], params=list(range(len(target_names))))
+    target.load_state_dict({"state": remapped, "param_groups": [group]})
+
+
 def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
     """Copy everything a save holds (policy with target networks, every optimizer, alpha)
-    and the counters from ``source`` to ``target`` (e.g. a model built for another N)."""
+    and the counters from ``source`` to ``target`` (e.g. a model built for another N).
+
+    The target's policy may have parameters the source's lacks if they are new zero gates
+    (:data:`NEW_PARAMETER_SUFFIXES`, ``residual="gated"``): they keep their initial values
+    and start with fresh optimizer moments, so a model trained without residual rounds goes
+    on, with the same function, in a run that has them."""
     state_dicts, variables = source._get_torch_save_params()
     for name in state_dicts:
         src: Any = source
         dst: Any = target
         for part in name.split("."):
             src, dst = getattr(src, part), getattr(dst, part)
-        dst.load_state_dict(src.state_dict())
+        if name == "policy":
+            _load_policy(src, dst)
+        elif name.endswith(".optimizer"):
+            owner = name.rsplit(".", 1)[0]
+            _load_optimizer(src, dst, getattr(source, owner), getattr(target, owner))
+        else:
+            dst.load_state_dict(src.state_dict())
     for name in variables:
         getattr(target, name).data.copy_(getattr(source, name).data)
     for name in ("num_timesteps", "_n_updates", "_episode_num"):

@@ -254,3 +254,25 @@ def test_residual_does_not_apply_to_other_networks():
     space = FetchBlockConstructionEnv(n_blocks=2).observation_space
     with pytest.raises(ValueError, match="residual=True does not apply to network='deepset'"):
         GraphFeaturesExtractor(space, network="deepset", residual=True)
+
+
+def test_gated_residual_starts_as_the_plain_network_and_learns_its_gates():
+    torch.manual_seed(2)
+    plain = DenseGraphNetwork(28, embed_dim=16, heads=2, n_ensemble=2)
+    gated = DenseGraphNetwork(28, embed_dim=16, heads=2, n_ensemble=2, residual="gated")
+    assert gated.residual == "gated" and gated.residual_gate.shape == (3, 2)
+    missing, unexpected = gated.load_state_dict(plain.state_dict(), strict=False)
+    assert missing == ["residual_gate"] and unexpected == []
+    x = torch.randn(5, 3, 28)
+    torch.testing.assert_close(gated(x), plain(x), rtol=0, atol=0)  # gates at 0: the same function
+    gated(x).square().sum().backward()
+    assert gated.residual_gate.grad is not None and (gated.residual_gate.grad.abs() > 0).all()
+    with torch.no_grad():
+        gated.residual_gate.fill_(1.0)  # gates at 1: the identity residual
+    identity = DenseGraphNetwork(28, embed_dim=16, heads=2, n_ensemble=2, residual=True)
+    identity.load_state_dict(plain.state_dict(), strict=True)
+    torch.testing.assert_close(gated(x), identity(x), rtol=1e-6, atol=1e-6)
+    gated.reset_parameters()
+    assert torch.equal(gated.residual_gate, torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="residual must be False, True or 'gated', got 'yes'"):
+        DenseGraphNetwork(28, residual="yes")

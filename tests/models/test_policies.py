@@ -307,3 +307,32 @@ def test_residual_reaches_the_critics_and_survives_save_and_load(tmp_path):
     plain = _her_model()
     plain.policy.load_state_dict(model.policy.state_dict(), strict=True)
     assert not np.array_equal(plain.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_a_model_without_residual_goes_on_with_gated_residual_rounds_unchanged():
+    from sb3_blocks.training.trainer import transfer_state
+
+    source = _her_model()
+    source.learn(120)  # optimizer moments and alpha away from their initial values
+    gated_kwargs = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], residual="gated"))
+    target = _her_model(policy_kwargs=gated_kwargs)
+    transfer_state(source, target)
+    gates = [m.residual_gate for m in target.policy.modules() if getattr(m, "residual_gate", None) is not None]
+    assert len(gates) == 3 and all(torch.equal(g, torch.zeros_like(g)) for g in gates)  # actor, critic, target
+    env = FetchBlockConstructionEnv(n_blocks=2)
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        assert np.array_equal(source.predict(obs, deterministic=True)[0], target.predict(obs, deterministic=True)[0])
+    names = dict(target.actor.named_parameters())
+    for name, param in source.actor.named_parameters():  # Adam moments follow their parameter by name
+        expected = source.actor.optimizer.state[param]["exp_avg"]
+        torch.testing.assert_close(target.actor.optimizer.state[names[name]]["exp_avg"], expected, rtol=0, atol=0)
+    assert names["features_extractor.gnn.residual_gate"] not in target.actor.optimizer.state
+    assert torch.equal(target.log_ent_coef, source.log_ent_coef)
+    target.learn(160)  # and it trains (50 gradient steps), gates included
+    assert any((g.abs() > 0).any() for g in gates)
+    mean_pooling = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], pooling="mean"))
+    with pytest.raises(KeyError, match="state dict keys that do not match: .*pool.gate.weight"):
+        transfer_state(target, _her_model(policy_kwargs=mean_pooling))  # other keys than new gates
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        transfer_state(target, _her_model(policy_kwargs=dict(TINY, net_arch=[8])))
