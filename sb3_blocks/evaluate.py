@@ -102,7 +102,8 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     if args.suite:
         envs = [(label, env_id) for label, env_id, _, _ in SUITES[args.suite]]
-        paper = {label: (mean, std) for label, _, mean, std in SUITES[args.suite]}
+        published = {label: (mean, std) for label, _, mean, std in SUITES[args.suite]}
+        paper = published if any(mean is not None for mean, _ in published.values()) else None
     else:
         envs = [(env_id, env_id) for env_id in args.env]
         paper = None

@@ -104,6 +104,7 @@ def test_generalisation_suite_writes_the_curve_table_and_png(graph_model_path, t
     assert "| stack | N = 1 | N = 2 | N = 3 | N = 4 | N = 5 | N = 6 |" in table
     assert "| False | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
     assert "| True | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
+    assert "seed 000" not in table  # no published figures for this suite, so no empty row for them
     image = imageio.imread(out / "generalisation.png")
     assert image.shape[0] > 200 and image.std() > 10
     # Two models' folders in one figure, one labelled and one named by its folder.
