@@ -80,7 +80,8 @@ GRAPH_KWARGS = (
 
 
 class GraphQNetwork(nn.Module):
-    r"""``K`` independent Q networks: graph network on :math:`[X_i \| a]`, then an MLP to one value.
+    r"""``K`` independent Q networks: graph network on :math:`[X_i \| a]`, then an MLP to
+    ``n_outputs`` values (one Q value, or e.g. the quantiles of a TQC critic).
 
     :param in_channels: node size (28 + action size)
     :param net_arch: hidden sizes of the MLP head after pooling
@@ -89,10 +90,12 @@ class GraphQNetwork(nn.Module):
     :param graph_kwargs: keyword arguments of the graph network (see :data:`GRAPH_KWARGS`;
         ``network`` selects the core)
     :param n_nodes: the fixed number of node slots (needed by ``network="mlp"`` only)
+    :param n_outputs: size of each network's output (1: a Q value)
+    :raises ValueError: for ``n_outputs < 1``
 
     Shapes:
         - **input:** nodes ``(B, N, in_channels)``, mask ``(B, N)`` bool or ``None``
-        - **output:** ``(K, B, 1)``
+        - **output:** ``(K, B, n_outputs)``
     """
 
     def __init__(
@@ -103,7 +106,10 @@ class GraphQNetwork(nn.Module):
         n_ensemble: int = 1,
         graph_kwargs: Optional[Dict[str, Any]] = None,
         n_nodes: Optional[int] = None,
+        n_outputs: int = 1,
     ) -> None:
+        if n_outputs < 1:
+            raise ValueError(f"GraphQNetwork needs n_outputs >= 1, got {n_outputs}")
         super().__init__()
         graph_kwargs = dict(graph_kwargs or {})
         backend = graph_kwargs.pop("backend", "dense")
@@ -114,7 +120,7 @@ class GraphQNetwork(nn.Module):
         layers: List[nn.Module] = []
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
             layers += [EnsembleLinear(fan_in, fan_out, n_ensemble), activation_fn()]
-        layers.append(EnsembleLinear(sizes[-1], 1, n_ensemble))
+        layers.append(EnsembleLinear(sizes[-1], n_outputs, n_ensemble))
         self.head = nn.Sequential(*layers)
 
     def forward(self, nodes: Tensor, mask: Optional[Tensor] = None) -> Tensor:
@@ -138,12 +144,13 @@ class GraphContinuousCritic(BaseModel):
         ``normalize_input`` goes to the critics' :class:`~sb3_blocks.models.graph.BlockGraph`)
     :param fuse_critics: run the critics as one batched network with stacked (independent)
         weights; only with the dense backend, ignored with ``backend="pyg"``
-    :raises ValueError: for ``share_features_extractor=True`` or a space that is not a
-        FetchBlockConstruction Dict
+    :param n_outputs: values per critic (1: a Q value; ``n_quantiles`` for TQC's critics)
+    :raises ValueError: for ``share_features_extractor=True``, ``n_outputs < 1`` or a space
+        that is not a FetchBlockConstruction Dict
 
     Shapes:
         - **input:** an observation dict (see :class:`GraphFeaturesExtractor`), actions ``(B, A)``
-        - **output:** a tuple of ``n_critics`` tensors ``(B, 1)``
+        - **output:** a tuple of ``n_critics`` tensors ``(B, n_outputs)``
     """
 
     def __init__(
@@ -157,6 +164,7 @@ class GraphContinuousCritic(BaseModel):
         share_features_extractor: bool = False,
         graph_kwargs: Optional[Dict[str, Any]] = None,
         fuse_critics: bool = True,
+        n_outputs: int = 1,
     ) -> None:
         if share_features_extractor:
             raise ValueError(
@@ -170,17 +178,30 @@ class GraphContinuousCritic(BaseModel):
         self.share_features_extractor = False
         self.n_critics = int(n_critics)
         self.fused = bool(fuse_critics) and self.graph_kwargs.get("backend", "dense") == "dense"
+        self.n_outputs = int(n_outputs)
         node_dim = self.graph.node_dim
         if self.fused:
             self.q_net = GraphQNetwork(
-                node_dim, net_arch, activation_fn, self.n_critics, self.graph_kwargs, n_nodes=self.graph.n_slots
+                node_dim,
+                net_arch,
+                activation_fn,
+                self.n_critics,
+                self.graph_kwargs,
+                n_nodes=self.graph.n_slots,
+                n_outputs=self.n_outputs,
             )
             self.q_networks: List[nn.Module] = []
         else:
             self.q_networks = []
             for idx in range(self.n_critics):
                 q_net = GraphQNetwork(
-                    node_dim, net_arch, activation_fn, 1, self.graph_kwargs, n_nodes=self.graph.n_slots
+                    node_dim,
+                    net_arch,
+                    activation_fn,
+                    1,
+                    self.graph_kwargs,
+                    n_nodes=self.graph.n_slots,
+                    n_outputs=self.n_outputs,
                 )
                 self.add_module(f"qf{idx}", q_net)
                 self.q_networks.append(q_net)
@@ -197,7 +218,7 @@ class GraphContinuousCritic(BaseModel):
         return tuple(q_net(nodes, mask)[0] for q_net in self.q_networks)
 
     def q1_forward(self, obs: PyTorchObs, actions: Tensor) -> Tensor:
-        """The first critic's value only (``(B, 1)``), as SB3's ``ContinuousCritic.q1_forward``."""
+        """The first critic's output only (``(B, n_outputs)``), as SB3's ``ContinuousCritic.q1_forward``."""
         nodes, mask = self._nodes(obs, actions)
         if self.fused:
             return self.q_net(nodes, mask)[0]
