@@ -7,6 +7,10 @@
 * :class:`GraphSACPolicy`: SAC policy with a graph actor and graph critics (action in every
   node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)`` for the
   short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
+* :class:`GraphTD3Policy` / :class:`GraphTD3` (SB3's TD3, with :func:`normal_action_noise`
+  for config files) and, where sb3-contrib is installed, :class:`GraphTQCPolicy` /
+  :class:`GraphTQC` (quantile critics, :class:`GraphQuantileCritic`): the same graph actor
+  and critics for TD3 and TQC, ``"GraphPolicy"`` as their short name.
 * :mod:`sb3_blocks.models.kernels`: the fused numba CPU kernels of the GATv2 rounds
   (used automatically where numba is installed; :func:`use_attention_kernel` ``("torch")``
   switches them off).
@@ -52,6 +56,7 @@ from sb3_blocks.models.relational import (
     make_relational_network,
     network_kwargs,
 )
+from sb3_blocks.models.td3 import GraphTD3, GraphTD3Policy, normal_action_noise
 
 __all__ = [
     "BACKENDS",
@@ -89,3 +94,11 @@ __all__ = [
     "set_attention_kernel",
     "use_attention_kernel",
 ]
+__all__ += ["GraphTD3", "GraphTD3Policy", "normal_action_noise"]
+
+try:  # sb3-contrib is optional (the ``tqc`` extra)
+    from sb3_blocks.models.tqc import GraphQuantileCritic, GraphTQC, GraphTQCPolicy
+except ImportError:  # pragma: no cover - without sb3-contrib
+    pass
+else:
+    __all__ += ["GraphQuantileCritic", "GraphTQC", "GraphTQCPolicy"]
