@@ -208,6 +208,7 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
     if network is None:
         return dict(hyperparams)
     from sb3_blocks.models import NETWORKS, GraphFeaturesExtractor, GraphSACPolicy, network_kwargs
+    from sb3_blocks.models.td3 import GraphPolicyOptions
 
     if network not in NETWORKS:
         raise ConfigError(f"unknown network {network!r}; valid: {', '.join(NETWORKS)}")
@@ -215,7 +216,7 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
     policy_kwargs = _policy_kwargs(out)
     named = out.get("policy", "MultiInputPolicy")
     policy = GraphSACPolicy if named == "GraphPolicy" else resolve_object(named, "policy")
-    graph_policy = isinstance(policy, type) and issubclass(policy, GraphSACPolicy)
+    graph_policy = isinstance(policy, type) and issubclass(policy, (GraphSACPolicy, GraphPolicyOptions))
     extractor = resolve_object(policy_kwargs.get("features_extractor_class"), "features_extractor_class")
     if not graph_policy and not (isinstance(extractor, type) and issubclass(extractor, GraphFeaturesExtractor)):
         raise ConfigError(
@@ -266,15 +267,24 @@ def resolve(hyperparams: Mapping[str, Any], algo_class: Type[BaseAlgorithm]) -> 
     return out
 
 
+def graph_policy_aliases(algo_class: Type[BaseAlgorithm]) -> Dict[str, Type[Any]]:
+    """The policy aliases of our subclass of ``algo_class`` (``GraphSAC``, ``GraphTD3`` or
+    ``GraphTQC``, for SAC, TD3, TQC and their subclasses): ``GraphPolicy`` among them; empty
+    for another algorithm."""
+    from sb3_blocks import models
+
+    # Each subclasses the algorithm it is named after and adds only policy aliases.
+    for graph_algo in (models.GraphSAC, models.GraphTD3, getattr(models, "GraphTQC", None)):
+        if graph_algo is not None and issubclass(algo_class, graph_algo.__bases__[0]):
+            return dict(graph_algo.policy_aliases)
+    return {}
+
+
 def resolve_policy(policy: Any, algo_class: Type[BaseAlgorithm]) -> Any:
     """An alias of ``algo_class``, our ``GraphPolicy`` alias, or a dotted path to a class."""
     if not isinstance(policy, str):
         return policy
-    aliases = dict(getattr(algo_class, "policy_aliases", {}))
-    if issubclass(algo_class, SAC):
-        from sb3_blocks.models import GraphSAC
-
-        aliases.update(GraphSAC.policy_aliases)
+    aliases = {**getattr(algo_class, "policy_aliases", {}), **graph_policy_aliases(algo_class)}
     if policy in aliases:
         return aliases[policy]
     if "." in policy:
