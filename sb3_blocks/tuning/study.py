@@ -7,7 +7,7 @@
     trials/trial_<n>/<algo>/<run>/   each trial's run folder (see sb3_blocks.training.trainer),
                             without its checkpoints/ (the replay buffer), which are deleted
     best_hyperparams.yml    the best trial as an entry of hyperparams/<algo>.yml, keyed by env id
-    trials.csv              every trial: state, value, parameters, pruning reason, host, run folder
+    trials.csv              every trial: state, value, parameters, pruning reason, rerun of, host, run folder
     importance.json         parameter importances (fANOVA with scikit-learn, else PED-ANOVA)
     history.png, importance.png   Optuna's plots, where matplotlib is installed
 
@@ -22,9 +22,10 @@ NaN error from torch during ``learn``) is marked pruned with the reason in its
 **Storage**: by default an Optuna journal file in the study folder, safe for several
 worker processes on one machine (``--n-jobs`` or several ``python -m sb3_blocks.tune``
 processes); any SQLAlchemy URL (``postgresql://user:password@host/db``) for workers on
-several machines sharing one study.  Studies resume: the same name and storage continue the
-same study, which must have been created for the same algorithm, env, network, budget, number of
-evaluations and search space.
+several machines sharing one study; there, the trial of a worker that died is failed once its
+heartbeat is stale and run again by another worker (:func:`open_storage`).  Studies resume:
+the same name and storage continue the same study, which must have been created for the same
+algorithm, env, network, budget, number of evaluations and search space.
 """
 
 from __future__ import annotations
@@ -72,6 +73,14 @@ TRIALS_FILE = "trials.csv"
 STUDY_KEYS = ("algo", "target", "network", "n_timesteps", "n_evaluations", "space")
 #: Tries to open a database whose tables another worker may be creating at the same moment.
 RDB_ATTEMPTS = 5
+#: Seconds between the heartbeats of a running trial in a database storage (default); this
+#: environment variable changes it.
+HEARTBEAT_INTERVAL = 60
+HEARTBEAT_ENV = "SB3_BLOCKS_TUNE_HEARTBEAT"
+#: A running trial whose worker has not beaten for this many intervals is failed as stale.
+GRACE_INTERVALS = 3
+#: How many times the trial of a worker that died is run again (with the same parameters).
+MAX_RETRY = 1
 
 
 class TuneError(RuntimeError):
@@ -248,29 +257,76 @@ def describe_storage(storage: Optional[str], folder: Path) -> str:
     return storage
 
 
+def uses_heartbeat(storage: Optional[str]) -> bool:
+    """Whether :func:`open_storage` gives ``storage`` heartbeats (database URLs do, journal files not)."""
+    return storage is not None and "://" in storage
+
+
+def heartbeat_interval() -> int:
+    """Seconds between the heartbeats of a running trial: ``$SB3_BLOCKS_TUNE_HEARTBEAT``, else 60.
+
+    :raises ConfigError: if the variable is not a whole number of seconds >= 1
+    """
+    text = os.environ.get(HEARTBEAT_ENV, "").strip()
+    if not text:
+        return HEARTBEAT_INTERVAL
+    value = int(text) if text.isdigit() else 0
+    if value < 1:
+        raise ConfigError(f"{HEARTBEAT_ENV} must be a whole number of seconds >= 1, got {text!r}")
+    return value
+
+
+def _stale_trial_callback() -> Dict[str, Any]:
+    """The RDBStorage keyword that runs a dead worker's trial again, under this Optuna's names
+    (``heartbeat_stale_trial_callback`` from 4.9 on, ``failed_trial_callback`` before)."""
+    import inspect
+
+    import optuna
+
+    storages = optuna.storages
+    retry = getattr(storages, "RetryHeartbeatStaleTrialCallback", None) or storages.RetryFailedTrialCallback
+    keywords = inspect.signature(storages.RDBStorage.__init__).parameters
+    name = "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in keywords else "failed_trial_callback"
+    return {name: retry(max_retry=MAX_RETRY)}
+
+
 def open_storage(storage: Optional[str], folder: Path) -> Any:
     """The Optuna storage of a study.
+
+    A database storage has heartbeats: a running trial records one every
+    :func:`heartbeat_interval` seconds (default 60, ``$SB3_BLOCKS_TUNE_HEARTBEAT``), and one
+    whose worker has not beaten for ``GRACE_INTERVALS`` (3) intervals is failed by the next
+    worker that starts a trial or stops at ``max_total_trials``.  Such a trial (its worker was
+    killed, its machine lost) is queued again with the same parameters, once (``MAX_RETRY``),
+    so that the study still runs its budget; a failed trial that was queued again is not
+    counted by :func:`count_trials`.
 
     :param storage: ``None`` (a journal file ``folder/study.journal``), a journal file path,
         or an SQLAlchemy URL (``sqlite:///x.db``, ``postgresql://user:pw@host:5432/db``)
     :param folder: the study folder
-    :raises ConfigError: if the database cannot be opened (driver missing, server down, ...)
+    :raises ConfigError: if the database cannot be opened (driver missing, server down, ...),
+        or for a bad ``$SB3_BLOCKS_TUNE_HEARTBEAT``
     """
     import optuna
     from optuna.storages.journal import JournalFileBackend, JournalStorage
 
-    if storage is None or "://" not in storage:
+    if not uses_heartbeat(storage):
         path = Path(storage) if storage else folder / JOURNAL_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
         return JournalStorage(JournalFileBackend(str(path)))
+    assert storage is not None
+    interval = heartbeat_interval()
     try:
         for attempt in range(RDB_ATTEMPTS):
             try:
-                # The heartbeat marks the trials of a worker that died as failed.
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     return optuna.storages.RDBStorage(
-                        storage, engine_kwargs={"pool_pre_ping": True}, heartbeat_interval=60, grace_period=180
+                        storage,
+                        engine_kwargs={"pool_pre_ping": True},
+                        heartbeat_interval=interval,
+                        grace_period=GRACE_INTERVALS * interval,
+                        **_stale_trial_callback(),
                     )
             except Exception as error:
                 # Workers that start together on an empty database race to create Optuna's
@@ -548,11 +604,44 @@ class Objective:
 
 # ------------------------------------------------------------------- workers
 def count_trials(study: Any) -> int:
-    """Trials of the study that are finished or running (all workers, all machines)."""
+    """Trials of the study that are finished or running (all workers, all machines); a failed
+    trial that was queued again (its worker died, see :func:`open_storage`) counts once, as its
+    rerun, when that runs."""
     from optuna.trial import TrialState
 
+    trials = study.get_trials(deepcopy=False)
+    rerun = {number for t in trials for number in t.system_attrs.get("retry_history", ())}
     states = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL, TrialState.RUNNING)
-    return len(study.get_trials(deepcopy=False, states=states))
+    return sum(t.state in states and not (t.state == TrialState.FAIL and t.number in rerun) for t in trials)
+
+
+def fail_stale_trials(study: Any) -> None:
+    """Fail the running trials whose worker stopped beating (database storages; see
+    :func:`open_storage`), which queues them again."""
+    import optuna
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+
+
+def wait_for_running_trials(study: Any, interval: float, log: Log) -> None:
+    """Wait until the trials running now (other workers') have finished or been failed as stale.
+
+    :param study: the study (a database storage, with heartbeats)
+    :param interval: seconds between looks
+    :param log: where the line saying what this worker waits for goes
+    """
+    from optuna.trial import TrialState
+
+    waiting = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+    if waiting:
+        log(f"waiting for trial(s) {', '.join(map(str, sorted(waiting)))} of other workers to end")
+    while waiting:
+        time.sleep(interval)
+        fail_stale_trials(study)
+        running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+        waiting &= running
 
 
 def describe_trial(trial: Any) -> str:
@@ -580,6 +669,11 @@ def run_trials(
 ) -> None:
     """Run ``n_trials`` trials (``None``: until ``max_total_trials``) in this process.
 
+    With a database storage (heartbeats, see :func:`open_storage`), a worker that reaches
+    ``max_total_trials`` while other workers' trials run waits until those have ended before it
+    stops: one whose worker died is failed once its heartbeat is stale and queued again, and
+    this worker runs it, so that the study completes its budget.
+
     :param args: the sweep's arguments
     :param base: the base configuration
     :param study: the Optuna study
@@ -588,15 +682,24 @@ def run_trials(
     :param log: where lines go
     """
     limit = args.max_total_trials
+    heartbeat = uses_heartbeat(args.storage)
+    if heartbeat:
+        fail_stale_trials(study)  # a dead worker's trial is not counted as running
     if limit is not None and count_trials(study) >= limit:
         log(f"the study already holds {count_trials(study)} trials (--max-total-trials {limit})")
         return
     if n_trials == 0:
         return
+    done = [0]
 
     def callback(study: Any, trial: Any) -> None:
         on_trial(trial)
-        if limit is not None and count_trials(study) >= limit:
+        done[0] += 1
+        if limit is None or count_trials(study) < limit:
+            return
+        if heartbeat and (n_trials is None or done[0] < n_trials):
+            wait_for_running_trials(study, heartbeat_interval(), log)
+        if count_trials(study) >= limit:
             study.stop()
 
     study.optimize(Objective(args, base, log), n_trials=n_trials, callbacks=[callback], gc_after_trial=True)
@@ -801,8 +904,9 @@ def write_best(study: Any, base: Base, args: TuneArgs, path: Path) -> Optional[P
 
 
 def write_trials_csv(study: Any, path: Path) -> Path:
-    """One row per trial: number, state, value, times, parameters, pruning reason, host and run
-    folder, intermediate values (JSON).
+    """One row per trial: number, state, value, times, parameters, pruning reason, the failed
+    trial it reruns (``retry_of``, see :func:`open_storage`), host and run folder, intermediate
+    values (JSON).
 
     :param study: the study
     :param path: the CSV file
@@ -810,7 +914,8 @@ def write_trials_csv(study: Any, path: Path) -> Path:
     trials = study.get_trials(deepcopy=False)
     param_names = sorted({name for t in trials for name in t.params})
     fields = ["number", "state", "value", "datetime_start", "datetime_complete", "duration_s"]
-    fields += [f"params_{n}" for n in param_names] + ["pruned_reason", "host", "run_dir", "intermediate_values"]
+    fields += [f"params_{n}" for n in param_names]
+    fields += ["pruned_reason", "retry_of", "host", "run_dir", "intermediate_values"]
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=fields)
@@ -825,6 +930,7 @@ def write_trials_csv(study: Any, path: Path) -> Path:
                 "datetime_complete": t.datetime_complete.isoformat() if t.datetime_complete else "",
                 "duration_s": "" if duration is None else round(duration, 3),
                 "pruned_reason": t.user_attrs.get("pruned_reason", ""),
+                "retry_of": t.system_attrs.get("failed_trial", ""),
                 "host": t.user_attrs.get("host", ""),
                 "run_dir": t.user_attrs.get("run_dir", ""),
                 "intermediate_values": json.dumps({str(k): v for k, v in sorted(t.intermediate_values.items())}),
@@ -946,6 +1052,11 @@ def export(study: Any, base: Base, args: TuneArgs, log: Log) -> Dict[str, Path]:
 def tune(args: TuneArgs) -> Path:
     """Run a sweep (or, with ``n_trials=0``, only write its exports); returns the study folder.
 
+    With ``max_total_trials``, the trials run here are those left of it when the sweep begins
+    (at most ``n_trials``); with a database storage, ``n_trials`` (or no count) bounds them
+    instead and :func:`run_trials` stops at the limit, so that a trial running elsewhere whose
+    worker dies can be run again here (see :func:`open_storage`).
+
     :param args: the sweep's arguments
     :raises ConfigError: for bad arguments, files or storage
     :raises TuneError: if a worker process failed
@@ -971,17 +1082,19 @@ def tune(args: TuneArgs) -> Path:
         if total != 0:
             # total None: until max_total_trials, however many that takes here
             n_jobs = args.n_jobs if total is None else min(args.n_jobs, total)
+            # total counts other workers' running trials, which may fail and be queued again
+            runs = args.n_trials if uses_heartbeat(args.storage) and args.max_total_trials is not None else total
             if n_jobs == 1:
                 run_trials(
                     args,
                     base,
                     study,
-                    total,
+                    runs,
                     lambda trial: progress.trial(describe_trial(trial), trial.state.name, trial.value),
                     progress.log,
                 )
             else:
-                _run_workers(args, split_trials(total, n_jobs), progress)
+                _run_workers(args, split_trials(runs, n_jobs), progress)
     except (KeyboardInterrupt, TuneError):
         progress.close()
         export(study, base, args, progress.log)  # what the finished trials say so far

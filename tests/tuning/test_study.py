@@ -7,10 +7,12 @@ import os
 import pwd
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -29,6 +31,7 @@ from sb3_blocks.training.trainer import start  # noqa: E402
 from sb3_blocks.tune import main  # noqa: E402
 from sb3_blocks.tuning import study as study_module  # noqa: E402
 from sb3_blocks.tuning.study import (  # noqa: E402
+    HEARTBEAT_ENV,
     Base,
     Objective,
     TuneArgs,
@@ -315,8 +318,9 @@ def test_a_study_resumed_with_another_budget_is_refused(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ workers
-def run_worker(tmp_path, *extra, storage=None, n_timesteps=100):
-    """A ``python -m sb3_blocks.tune`` OS process (what each machine of a sweep runs)."""
+def run_worker(tmp_path, *extra, storage=None, n_timesteps=100, env=None):
+    """A ``python -m sb3_blocks.tune`` OS process (what each machine of a sweep runs), with
+    ``env`` added to its environment."""
     argv = tune_argv(
         tmp_path, "--sampler", "random", "--pruner", "none", "--verbose", "0", *extra, n_timesteps=n_timesteps
     )
@@ -325,7 +329,7 @@ def run_worker(tmp_path, *extra, storage=None, n_timesteps=100):
     return subprocess.Popen(
         [sys.executable, "-m", "sb3_blocks.tune", *argv],
         cwd=ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        env={**os.environ, "OMP_NUM_THREADS": "1", **(env or {})},
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -362,6 +366,38 @@ def test_independent_tune_processes_share_one_journal_file(tmp_path):
     # the journal replays cleanly in a fresh process, which writes the exports of all four
     assert main(tune_argv(tmp_path, "--n-trials", "0", "--verbose", "0", n_timesteps=100)) == 0
     check_four_trials(load(tmp_path), study_folder(tmp_path))
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used with Study.optimize")
+def test_a_stale_trial_is_failed_queued_again_and_counted_once(tmp_path, monkeypatch):
+    # a database storage without a server: SQLite, heartbeats every second, stale after 3 s
+    monkeypatch.setenv(HEARTBEAT_ENV, "1")
+    storage = study_module.open_storage(f"sqlite:///{tmp_path / 'study.db'}", tmp_path)
+    study = optuna.create_study(storage=storage, direction="maximize")
+    finished = study.ask()
+    finished.suggest_int("x", 0, 9)
+    study.tell(finished, 1.0)
+    dead = study.ask()
+    x = dead.suggest_int("x", 0, 9)
+    storage.record_heartbeat(dead._trial_id)  # its worker beat once, then died
+    assert study_module.count_trials(study) == 2
+    lines, start = [], time.monotonic()
+    study_module.wait_for_running_trials(study, 0.2, lines.append)
+    assert time.monotonic() - start >= 2 and lines == ["waiting for trial(s) 1 of other workers to end"]
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "WAITING"]
+    assert study.trials[2].params == {"x": x} and study.trials[2].system_attrs["failed_trial"] == 1
+    assert study_module.count_trials(study) == 1  # the failed trial counts as its rerun, not yet run
+    rerun = study.ask()
+    assert rerun.number == 2 and rerun.suggest_int("x", 0, 9) == x
+    study.tell(rerun, 0.5)
+    assert study_module.count_trials(study) == 2
+
+
+def test_a_bad_heartbeat_variable_gives_one_error_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv(HEARTBEAT_ENV, "0.5")
+    assert main(tune_argv(tmp_path, "--n-trials", "0", "--storage", f"sqlite:///{tmp_path / 'study.db'}")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {HEARTBEAT_ENV} must be a whole number of seconds >= 1, got '0.5'", err
 
 
 # ------------------------------------------------------------------ PostgreSQL
@@ -450,7 +486,6 @@ def postgres_url():
         shutil.rmtree(root, ignore_errors=True)
 
 
-@pytest.mark.expensive
 def test_worker_processes_share_one_postgresql_study(tmp_path, postgres_url):
     # two machines: each runs the same command (its own seed and log folder) against one URL
     machines = [tmp_path / "machine1", tmp_path / "machine2"]
@@ -474,6 +509,73 @@ def test_worker_processes_share_one_postgresql_study(tmp_path, postgres_url):
     extra = ["--n-jobs", "2", "--n-trials", "2", "--max-total-trials", "5", "--verbose", "0"]
     assert main(tune_argv(machines[0], *extra, "--storage", postgres_url, n_timesteps=100)) == 0
     assert len(load(machines[0], storage=postgres_url).trials) == 5  # capped by --max-total-trials
+
+
+def running_trial_of(url, name, folder, deadline, process):
+    """The RUNNING trial of study ``name`` whose run folder is under ``folder`` (polled until
+    ``deadline``, while ``process`` lives)."""
+    storage = optuna.storages.RDBStorage(url)
+    prefix = str(folder / "logs") + os.sep
+    while True:
+        assert time.monotonic() < deadline, f"no trial of {folder} started running"
+        assert process.poll() is None, process.communicate()[1]
+        if name in [s.study_name for s in optuna.get_all_study_summaries(storage)]:
+            study = optuna.load_study(study_name=name, storage=storage)
+            for trial in study.get_trials(states=(optuna.trial.TrialState.RUNNING,)):
+                if trial.user_attrs.get("run_dir", "").startswith(prefix):
+                    return trial
+        time.sleep(0.2)
+
+
+def test_a_killed_workers_trial_fails_and_is_rerun_so_the_study_completes_its_budget(tmp_path, postgres_url):
+    # two machines, the same command; heartbeats every second, stale after 3 s (default 60 s / 3 min)
+    name, machines = "killed_worker", [tmp_path / "survivor", tmp_path / "victim"]
+    extra = ["--max-total-trials", "3", "--study-name", name]
+    workers = []
+
+    def launch(seed):
+        env = {HEARTBEAT_ENV: "1"}
+        workers.append(
+            run_worker(machines[seed], *extra, "--seed", str(seed), storage=postgres_url, n_timesteps=300, env=env)
+        )
+        return workers[-1]
+
+    try:
+        # the victim's trial trains (frozen by SIGSTOP until the survivor trains too), then SIGKILL:
+        # no tell(), no more heartbeats
+        victim = launch(1)
+        killed = running_trial_of(postgres_url, name, machines[1], time.monotonic() + 180, victim)
+        victim.send_signal(signal.SIGSTOP)
+        survivor = launch(0)
+        running_trial_of(postgres_url, name, machines[0], time.monotonic() + 180, survivor)
+        victim.kill()
+        victim.communicate(timeout=60)
+        assert victim.returncode == -signal.SIGKILL
+        _, err = survivor.communicate(timeout=300)
+        assert survivor.returncode == 0, err
+    finally:
+        for worker in workers:
+            if worker.poll() is None:
+                worker.kill()
+                worker.communicate()
+    trials = sorted(load(machines[0], storage=postgres_url).trials, key=lambda t: t.number)
+    # the budget is 3 trials that ran to their end; the killed one is there too, failed
+    assert sorted(t.state.name for t in trials) == ["COMPLETE", "COMPLETE", "COMPLETE", "FAIL"]
+    (failed,) = [t for t in trials if t.state.name == "FAIL"]
+    assert failed.number == killed.number and failed.params == killed.params
+    assert failed.datetime_complete is not None
+    # the survivor ran it again, once, with the same parameters, in its own run folder
+    (rerun,) = [t for t in trials if t.system_attrs.get("failed_trial") == killed.number]
+    assert rerun.state.name == "COMPLETE" and rerun.number > killed.number and rerun.params == killed.params
+    assert rerun.user_attrs["run_dir"].startswith(str(machines[0] / "logs") + os.sep)
+    assert (Path(rerun.user_attrs["run_dir"]) / "model.zip").is_file()
+    assert study_module.count_trials(load(machines[0], storage=postgres_url)) == 3
+    # the exports name the trial each rerun stands for
+    export_only = ["--n-trials", "0", "--verbose", "0", "--study-name", name, "--storage", postgres_url]
+    assert main(tune_argv(machines[0], *export_only, n_timesteps=300)) == 0
+    rows = {int(r["number"]): r for r in read_csv(study_folder(machines[0]) / "trials.csv")}
+    assert rows[failed.number]["state"] == "FAIL" and rows[rerun.number]["retry_of"] == str(killed.number)
+    assert [r["retry_of"] for n, r in sorted(rows.items()) if n != rerun.number] == ["", "", ""]
 
 
 def test_a_curriculum_sweep_scores_stage_plus_success_and_keys_the_entry_by_the_first_stage(tmp_path):
