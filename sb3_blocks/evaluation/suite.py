@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_blocks.envs import EnvId, format_env_id, make_env, parse_env_id
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
@@ -87,10 +88,26 @@ def resolve_model_path(path: str) -> Path:
 def load_model(path: str, device: str = "cpu") -> BaseAlgorithm:
     """Load a saved SB3 model without its env (no replay buffer is allocated).
 
-    The zip does not name its algorithm: SAC is tried first, then the others."""
+    The zip does not name its algorithm, but it holds its policy class: the algorithm whose
+    ``MlpPolicy`` that class derives from is tried first (so a TQC zip loads as TQC, not as
+    the SAC that would also accept it), then the others.
+
+    Security: the zip is a pickle and loading it runs the code it holds; load only files you
+    trust."""
     model_path = resolve_model_path(path)
     errors = []
-    for name, algo in algorithms().items():
+    candidates = dict(algorithms())
+    try:
+        policy_class = load_from_zip_file(model_path, device="cpu", print_system_info=False)[0].get("policy_class")
+    except Exception:  # not a readable SB3 zip: the loop below reports it for every algorithm
+        policy_class = None
+    owners = [
+        name
+        for name, algo in candidates.items()
+        if isinstance(policy_class, type) and issubclass(policy_class, algo.policy_aliases.get("MlpPolicy", ()))
+    ]
+    order = owners + [name for name in candidates if name not in owners]
+    for name, algo in ((name, candidates[name]) for name in order):
         try:
             return load_networks(algo, model_path, device)
         except Exception as error:  # not this algorithm's zip (or not a zip): try the next one

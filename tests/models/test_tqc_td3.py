@@ -299,3 +299,14 @@ def test_cli_tiny_run_with_the_shipped_config(name, tmp_path):
     obs, _ = FetchBlockConstructionEnv(n_blocks=1).reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1)
+
+
+def test_evaluation_loads_each_zip_as_the_algorithm_that_saved_it(learned, tmp_path):
+    from sb3_blocks.evaluation import load_model
+
+    name, model, _ = learned
+    model.save(tmp_path / "model.zip")
+    loaded = load_model(str(tmp_path / "model.zip"))
+    assert type(loaded) is ALGOS[name] and type(loaded.policy) is POLICIES[name][0]  # not SAC, which accepts TQC zips
+    obs, _ = FetchBlockConstructionEnv(n_blocks=2).reset(seed=1)
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
