@@ -3,6 +3,8 @@ block permutations."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 from gymnasium.wrappers import TimeLimit
@@ -23,6 +25,8 @@ HER_KWARGS = dict(n_sampled_goal=4, goal_selection_strategy="future")
 def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
     """A tiny SAC + HER model on an ``n_blocks`` env (``kwargs`` override the algorithm's)."""
     env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
+    # A copy: SB3 adds keys (use_sde) to the policy_kwargs it is given, and these dicts are shared.
+    kwargs = {**kwargs, "policy_kwargs": copy.deepcopy(kwargs.get("policy_kwargs", TINY))}
     return cls(
         policy,
         env,
@@ -33,7 +37,7 @@ def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
         buffer_size=1000,
         seed=0,
         device="cpu",
-        **{"policy_kwargs": TINY, **kwargs},
+        **kwargs,
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -267,7 +269,7 @@ def test_cuda():
         learning_starts=110,
         batch_size=32,
         buffer_size=1000,
-        policy_kwargs=TINY,
+        policy_kwargs=copy.deepcopy(TINY),
         seed=0,
         device="cuda",
     )
