@@ -9,13 +9,19 @@ batch_size=B)`` (replay sampling included, for every variant alike), the variant
 Variants:
 
 * ``graph``: :class:`~sb3_blocks.models.GraphSACPolicy` with its defaults (dense backend,
-  critics fused, fused Adam, the numba kernels where numba is installed);
-* ``mlp``: ``"MultiInputPolicy"`` with ``net_arch=[256, 256, 256]`` (SB3's defaults: per-tensor Adam);
-* optional: ``graph-torch`` (the GATv2 rounds in PyTorch ops instead of the numba kernels),
+  critics fused, fused Adam, the numba kernels where numba is installed), trained by
+  :class:`~sb3_blocks.models.GraphSAC`'s gradient step (what ``python -m sb3_blocks.train``
+  runs);
+* ``mlp``: SB3's ``SAC`` with ``"MultiInputPolicy"`` and ``net_arch=[256, 256, 256]`` (SB3's
+  defaults: per-tensor Adam, SB3's ``SAC.train``): the baseline;
+* optional: ``graph-sb3`` (the graph policy under SB3's own ``SAC.train``, i.e. ``graph``
+  before the leaner step), ``mlp-fast`` (the MLP under GraphSAC's step), ``graph-torch``
+  (the GATv2 rounds in PyTorch ops instead of the numba kernels),
   ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
   ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up),
   ``graph-norm`` (``normalize_input=True``), ``graph-adam`` (``fused=False``: PyTorch's
-  per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam).
+  per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam).  Every ``graph*`` variant but
+  ``graph-sb3`` runs GraphSAC's step.
 
 It prints a markdown table (ms per gradient step, and each variant's rate relative to the
 MLP: ``mlp ms / variant ms``, so > 1 means faster than the MLP) and the latency of one
@@ -31,7 +37,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from typing import Dict, List, Sequence
+from typing import Dict, Iterable, List, Sequence
 
 import numpy as np
 import torch
@@ -41,12 +47,14 @@ from stable_baselines3.common.logger import Logger
 
 import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
-from sb3_blocks.models import GraphSACPolicy
+from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.kernels import NUMBA_AVAILABLE, use_attention_kernel
 
 VARIANTS = (
     "graph",
     "mlp",
+    "graph-sb3",
+    "mlp-fast",
     "graph-torch",
     "graph-unfused",
     "graph-pyg",
@@ -62,7 +70,7 @@ def _ints(text: str) -> List[int]:
 
 
 def _variant_args(name: str) -> Dict:
-    if name in ("mlp", "mlp-fused"):
+    if name in ("mlp", "mlp-fused", "mlp-fast"):
         kwargs = dict(net_arch=[256, 256, 256])
         if name == "mlp-fused":
             kwargs["optimizer_kwargs"] = dict(fused=True)
@@ -78,7 +86,7 @@ def _variant_args(name: str) -> Dict:
         kwargs = dict(features_extractor_kwargs=dict(normalize_input=True))
     elif name == "graph-adam":  # PyTorch's per-tensor CPU Adam instead of the policy's fused default
         kwargs = dict(optimizer_kwargs=dict(fused=False))
-    elif name not in ("graph", "graph-torch"):  # graph-torch: the same policy, another kernel (_kernel)
+    elif name not in ("graph", "graph-torch", "graph-sb3"):  # graph-torch: the same policy, another kernel (_kernel)
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
 
@@ -91,7 +99,9 @@ def _kernel(name: str) -> str:
 def make_model(name: str, n_blocks: int, buffer_size: int, device: str, seed: int) -> SAC:
     env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
     args = _variant_args(name)
-    model = SAC(
+    # SB3's SAC.train for the baseline and graph-sb3, GraphSAC's leaner step for the others.
+    algo = SAC if name in ("mlp", "mlp-fused", "graph-sb3") else GraphSAC
+    model = algo(
         args["policy"],
         env,
         policy_kwargs=args["policy_kwargs"],
@@ -173,6 +183,14 @@ def time_predict(model: SAC, n_blocks: int, calls: int) -> float:
     return statistics.median(times)
 
 
+def print_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> None:
+    """Print a markdown table: ``header`` and one line per row of cells."""
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for cells in rows:
+        print("| " + " | ".join(cells) + " |")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n-blocks", type=_ints, default=[1, 2, 3, 4, 6], help="comma-separated N")
@@ -217,17 +235,17 @@ def main(argv: Sequence[str] | None = None) -> None:
         "replay sampling "
         "included, plain replay buffer of random transitions); rate = mlp ms / variant ms\n"
     )
-    others = [v for v in variants if v != "mlp"]
-    header = ["N", "batch"] + [f"{v} ms/step" for v in variants]
-    if "mlp" in variants:
-        header += [f"{v} rate vs mlp" for v in others]
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for n_blocks, batch, ms in rows:
-        cells = [str(n_blocks), str(batch)] + [f"{ms[v]:.2f}" for v in variants]
-        if "mlp" in variants:
-            cells += [f"{ms['mlp'] / ms[v]:.2f}x" for v in others]
-        print("| " + " | ".join(cells) + " |")
+    others = [v for v in variants if v != "mlp"] if "mlp" in variants else []
+    header = ["N", "batch"] + [f"{v} ms/step" for v in variants] + [f"{v} rate vs mlp" for v in others]
+    print_table(
+        header,
+        (
+            [str(n_blocks), str(batch)]
+            + [f"{ms[v]:.2f}" for v in variants]
+            + [f"{ms['mlp'] / ms[v]:.2f}x" for v in others]
+            for n_blocks, batch, ms in rows
+        ),
+    )
     print("\nForward latency, one observation (`model.predict(obs, deterministic=True)`, median ms)\n")
     print("| N | " + " | ".join(variants) + " |")
     print("|" + "---|" * (len(variants) + 1))

@@ -18,7 +18,7 @@ import json
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -143,7 +143,7 @@ def plot_runs(run_dirs: Sequence[str], output: str, window: int = 50, title: Opt
     return output
 
 
-def plot_generalisation(models: Dict[str, Sequence[Dict[str, Any]]], output: str, title: str = "") -> str:
+def plot_generalisation(models: Mapping[str, Sequence[Dict[str, Any]]], output: str, title: str = "") -> str:
     """Success against N, one panel per ``Stackonly`` value, one line per model.
 
     :param models: ``{model label: rows}``, rows as written to ``results.json`` by

@@ -98,7 +98,8 @@ def load_model(path: str, device: str = "cpu") -> BaseAlgorithm:
     errors = []
     candidates = dict(algorithms())
     try:
-        policy_class = load_from_zip_file(model_path, device="cpu", print_system_info=False)[0].get("policy_class")
+        data = load_from_zip_file(model_path, device="cpu", print_system_info=False)[0]
+        policy_class = (data or {}).get("policy_class")
     except Exception:  # not a readable SB3 zip: the loop below reports it for every algorithm
         policy_class = None
     owners = [

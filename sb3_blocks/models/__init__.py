@@ -5,8 +5,9 @@
 * ``network="deepset" | "mhsa" | "graph_network" | "mlp"`` (extractor / policy keyword):
   the ablations of :mod:`sb3_blocks.models.relational` in place of GATv2.
 * :class:`GraphSACPolicy`: SAC policy with a graph actor and graph critics (action in every
-  node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)`` for the
-  short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
+  node); ``SAC(GraphSACPolicy, env, ...)``, or ``GraphSAC("GraphPolicy", env, ...)``:
+  :class:`GraphSAC` (:mod:`sb3_blocks.models.sac`) is SB3's SAC with a leaner gradient step
+  (same updates) and the short name (SB3's own ``SAC.policy_aliases`` is left unchanged).
 * :class:`GraphTD3Policy` / :class:`GraphTD3` (SB3's TD3, with :func:`normal_action_noise`
   for config files) and, where sb3-contrib is installed, :class:`GraphTQCPolicy` /
   :class:`GraphTQC` (quantile critics, :class:`GraphQuantileCritic`): the same graph actor
@@ -43,7 +44,6 @@ from sb3_blocks.models.policies import (
     GraphContinuousCritic,
     GraphPolicy,
     GraphQNetwork,
-    GraphSAC,
     GraphSACPolicy,
 )
 from sb3_blocks.models.relational import (
@@ -56,6 +56,7 @@ from sb3_blocks.models.relational import (
     make_relational_network,
     network_kwargs,
 )
+from sb3_blocks.models.sac import GraphSAC
 from sb3_blocks.models.td3 import GraphTD3, GraphTD3Policy, normal_action_noise
 
 __all__ = [

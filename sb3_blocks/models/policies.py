@@ -20,24 +20,20 @@ Usage::
     from sb3_blocks.models import GraphSACPolicy, GraphSAC
 
     model = SAC(GraphSACPolicy, env, replay_buffer_class=HerReplayBuffer)
-    # or by a short name, with this package's SAC subclass (SB3's own aliases are untouched):
+    # or by a short name, with this package's SAC subclass and its leaner gradient step
+    # (sb3_blocks.models.sac; SB3's own aliases are untouched):
     model = GraphSAC("GraphPolicy", env, replay_buffer_class=HerReplayBuffer)
     # saved models load with the plain SB3 class as well, once sb3_blocks is importable:
     model = SAC.load("model.zip")
-
-The short name lives only in :attr:`GraphSAC.policy_aliases`
-(``{**SAC.policy_aliases, "GraphPolicy": GraphSACPolicy}``); ``SAC.policy_aliases`` is
-not modified.
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type, Union, cast
+from typing import Any, Dict, List, Optional, Tuple, Type, Union, cast
 
 import torch
 from gymnasium import spaces
-from stable_baselines3 import SAC
-from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.policies import BaseModel
 from stable_baselines3.common.preprocessing import get_action_dim, preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
@@ -367,6 +363,31 @@ class GraphSACPolicy(SACPolicy):
         )
         return data
 
+    def set_training_mode(self, mode: bool) -> None:
+        """SB3's ``SACPolicy.set_training_mode``: the actor and the critics to training
+        (``True``) or evaluation mode, the target critics left in evaluation mode.
+
+        The same flags, set in one loop over a cached list of the actor's and critics'
+        modules instead of ``nn.Module.train``'s recursion (SB3 calls this twice per
+        environment step while training: ~0.2 ms each with the graph networks' ~90
+        modules).  The cache is rebuilt when ``actor`` or ``critic`` is replaced; a module
+        with its own ``train`` method makes it fall back to the recursion.
+
+        :param mode: ``True`` for training mode
+        """
+        cache = self.__dict__.get("_mode_cache")
+        if cache is None or cache[0] is not self.actor or cache[1] is not self.critic:
+            modules = [*self.actor.modules(), *self.critic.modules()]
+            plain = all(type(module).train is nn.Module.train for module in modules)
+            cache = (self.actor, self.critic, modules if plain else None)
+            self.__dict__["_mode_cache"] = cache
+        if cache[2] is None:
+            super().set_training_mode(mode)
+            return
+        for module in cache[2]:
+            module.__dict__["training"] = mode
+        self.__dict__["training"] = mode
+
     def _maybe_compile(self, module: nn.Module) -> None:
         if self.compile_networks:
             for child in module.modules():
@@ -400,19 +421,6 @@ class GraphSACPolicy(SACPolicy):
         return critic
 
 
-class GraphSAC(SAC):
-    """SB3's SAC, plus the short policy name ``"GraphPolicy"`` for :class:`GraphSACPolicy`.
-
-    Identical to :class:`stable_baselines3.SAC` otherwise; ``SAC.policy_aliases`` itself is
-    not changed.  ``GraphSAC("GraphPolicy", env, ...)`` equals ``SAC(GraphSACPolicy, env, ...)``.
-    """
-
-    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {  # type: ignore[misc]
-        **SAC.policy_aliases,
-        "GraphPolicy": GraphSACPolicy,
-    }
-
-
 GraphPolicy = GraphSACPolicy
 
 __all__ = [
@@ -421,7 +429,6 @@ __all__ = [
     "GraphContinuousCritic",
     "GraphPolicy",
     "GraphQNetwork",
-    "GraphSAC",
     "GraphSACPolicy",
     "default_optimizer_kwargs",
 ]

@@ -26,10 +26,7 @@ def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
     """A tiny SAC + HER model on an ``n_blocks`` env (``kwargs`` override the algorithm's)."""
     env = TimeLimit(FetchBlockConstructionEnv(n_blocks=n_blocks), 50 * n_blocks)
     # A copy: SB3 adds keys (use_sde) to the policy_kwargs it is given, and these dicts are shared.
-    kwargs = {**kwargs, "policy_kwargs": copy.deepcopy(kwargs.get("policy_kwargs", TINY))}
-    return cls(
-        policy,
-        env,
+    settings = dict(
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs=HER_KWARGS,
         learning_starts=50 * n_blocks + 10,
@@ -37,8 +34,9 @@ def _her_model(cls=SAC, policy=GraphSACPolicy, n_blocks: int = 2, **kwargs):
         buffer_size=1000,
         seed=0,
         device="cpu",
-        **kwargs,
     )
+    settings.update(kwargs, policy_kwargs=copy.deepcopy(kwargs.get("policy_kwargs", TINY)))
+    return cls(policy, env, **settings)
 
 
 def _policy(env, **kwargs) -> GraphSACPolicy:

@@ -24,7 +24,7 @@ from stable_baselines3 import SAC
 optuna = pytest.importorskip("optuna")
 
 from sb3_blocks.envs import make_env  # noqa: E402
-from sb3_blocks.models import DeepSetNetwork, GraphFeaturesExtractor, GraphSACPolicy  # noqa: E402
+from sb3_blocks.models import DeepSetNetwork, GraphFeaturesExtractor, GraphSAC, GraphSACPolicy  # noqa: E402
 from sb3_blocks.train import main as train_main  # noqa: E402
 from sb3_blocks.training.config import evaluate_string, resolve  # noqa: E402
 from sb3_blocks.training.trainer import start  # noqa: E402
@@ -181,7 +181,7 @@ def test_a_pruned_trial_stops_at_its_first_evaluation_with_a_reason(tmp_path):
 
 def test_diverging_trials_are_pruned_with_the_reason_and_the_study_goes_on(tmp_path, monkeypatch, capsys):
     calls = []
-    original = SAC.train
+    original = GraphSAC.train  # the CLI's SAC
 
     def diverging_train(self, gradient_steps, batch_size=64):
         calls.append(self.num_timesteps)
@@ -193,7 +193,7 @@ def test_diverging_trials_are_pruned_with_the_reason_and_the_study_goes_on(tmp_p
             )
         return original(self, gradient_steps, batch_size)
 
-    monkeypatch.setattr(SAC, "train", diverging_train)
+    monkeypatch.setattr(GraphSAC, "train", diverging_train)
     assert main(tune_argv(tmp_path, "--n-trials", "2")) == 0
     study = load(tmp_path)
     assert [t.state.name for t in study.trials] == ["PRUNED", "PRUNED"]
@@ -210,7 +210,7 @@ def test_other_errors_in_a_trial_are_not_hidden(tmp_path, monkeypatch):
     def broken_train(self, gradient_steps, batch_size=64):
         raise RuntimeError("a bug, not a divergence")
 
-    monkeypatch.setattr(SAC, "train", broken_train)
+    monkeypatch.setattr(GraphSAC, "train", broken_train)
     with pytest.raises(RuntimeError, match="a bug"):
         main(tune_argv(tmp_path, "--n-trials", "2", "--verbose", "0"))
     assert [t.state.name for t in load(tmp_path).trials] == ["FAIL"]

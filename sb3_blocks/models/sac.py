@@ -1,0 +1,186 @@
+r"""``GraphSAC``: SB3's SAC with a leaner gradient step, and the ``"GraphPolicy"`` alias.
+
+:meth:`GraphSAC.train` computes what :meth:`stable_baselines3.SAC.train` computes (same
+losses, same order of random draws, same optimiser steps, same logged keys
+``train/actor_loss``, ``train/critic_loss``, ``train/ent_coef``, ``train/ent_coef_loss``,
+``train/n_updates``) and skips work whose result SB3 throws away:
+
+* **The actor loss does not differentiate the critics' parameters.**  SB3's
+  ``actor_loss.backward()`` also fills the critics' ``.grad`` (their weight-gradient
+  products through every round of the graph network), and the next step's
+  ``critic.optimizer.zero_grad()`` discards it.  Here the critics' parameters are marked
+  ``requires_grad=False`` while :math:`Q(s, \pi(s))` is recorded, so autograd computes the
+  gradient with respect to the action only, which is all the actor needs.
+* **The target passes run in** ``torch.inference_mode()`` (the next action of the actor and
+  the target critics; SB3 uses ``torch.no_grad()``): no autograd bookkeeping at all.
+* **The Polyak update is two fused ops** (``torch._foreach_mul_`` and
+  ``torch._foreach_add_``, the same arithmetic as SB3's ``polyak_update``, which runs two ops
+  per parameter tensor).
+
+The updated parameters, optimiser states, entropy coefficient and running statistics equal
+SB3's step to float tolerance (``tests/models/test_sac.py``).  The critics' ``.grad`` after a
+step differ (they hold the critic loss's gradient instead of the unused actor-loss one);
+nothing reads them.  ``model.fast_train = False`` runs SB3's own ``SAC.train``.
+
+Usage::
+
+    from sb3_blocks.models import GraphSAC
+
+    model = GraphSAC("GraphPolicy", env, replay_buffer_class=HerReplayBuffer)
+    # any SAC policy works, e.g. SB3's MLP: GraphSAC("MultiInputPolicy", env, ...)
+
+The short name lives only in :attr:`GraphSAC.policy_aliases`
+(``{**SAC.policy_aliases, "GraphPolicy": GraphSACPolicy}``); ``SAC.policy_aliases`` is
+not modified.  Models saved by ``GraphSAC`` load with ``SAC.load`` and the other way round.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import ClassVar, Dict, Iterator, Sequence, Type
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from stable_baselines3 import SAC
+from stable_baselines3.common.policies import BasePolicy
+from torch import Tensor
+
+from sb3_blocks.models.policies import GraphSACPolicy
+
+
+@contextmanager
+def frozen(parameters: Sequence[Tensor]) -> Iterator[None]:
+    """Mark ``parameters`` as not requiring gradients inside the block (operations recorded
+    there do not differentiate them), and restore each one's flag afterwards."""
+    flags = [p.requires_grad for p in parameters]
+    for p in parameters:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in zip(parameters, flags):
+            p.requires_grad_(flag)
+
+
+@torch.no_grad()
+def foreach_polyak_update(params: Sequence[Tensor], target_params: Sequence[Tensor], tau: float) -> None:
+    r""":math:`\theta' \leftarrow (1 - \tau)\,\theta' + \tau\,\theta` for every pair, as SB3's
+    ``polyak_update`` (same two operations, same order), in two multi-tensor calls.
+
+    :param params: source tensors (parameters or buffers)
+    :param target_params: destination tensors, same shapes, updated in place
+    :param tau: the soft-update coefficient (1: copy)
+    :raises ValueError: if the two lists differ in length
+    """
+    if len(params) != len(target_params):
+        raise ValueError(f"polyak update of {len(params)} tensors into {len(target_params)} targets")
+    if not params:
+        return
+    targets = [t.data for t in target_params]
+    torch._foreach_mul_(targets, 1 - tau)
+    torch._foreach_add_(targets, [p.data for p in params], alpha=tau)
+
+
+class GraphSAC(SAC):
+    """SB3's SAC with the leaner gradient step described in the module docstring, and the
+    short policy name ``"GraphPolicy"`` for :class:`~sb3_blocks.models.GraphSACPolicy`.
+
+    Takes exactly the arguments of :class:`stable_baselines3.SAC` (its ``__init__`` is SB3's).
+    ``GraphSAC("GraphPolicy", env, ...)`` builds the same model as
+    ``SAC(GraphSACPolicy, env, ...)``.
+
+    :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
+        to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
+    """
+
+    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {  # type: ignore[misc]
+        **SAC.policy_aliases,
+        "GraphPolicy": GraphSACPolicy,
+    }
+    fast_train: bool = True
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """``gradient_steps`` SAC updates on batches of ``batch_size`` replayed transitions:
+        SB3's ``SAC.train``, computed as the module docstring says.
+
+        :param gradient_steps: number of updates
+        :param batch_size: transitions per update
+        """
+        if not self.fast_train:
+            super().train(gradient_steps, batch_size)
+            return
+        assert self.replay_buffer is not None, "train() needs a replay buffer (call learn() or _setup_model())"
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        critic_params = list(self.critic.parameters())
+        target_params = list(self.critic_target.parameters())
+        ent_coef_losses, ent_coefs = [], []
+        actor_losses, critic_losses = [], []
+
+        for gradient_step in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            if self.use_sde:
+                self.actor.reset_noise()
+
+            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+            log_prob = log_prob.reshape(-1, 1)
+
+            ent_coef_loss = None
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = torch.exp(self.log_ent_coef.detach())
+                assert isinstance(self.target_entropy, float)
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                ent_coef_losses.append(ent_coef_loss.item())
+            else:
+                ent_coef = self.ent_coef_tensor
+            ent_coefs.append(ent_coef.item())
+            if ent_coef_loss is not None and self.ent_coef_optimizer is not None:
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+
+            with torch.inference_mode():
+                next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+                next_q_values = torch.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+                next_q_values, _ = torch.min(next_q_values, dim=1, keepdim=True)
+                next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
+                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+            target_q_values = target_q_values.clone()  # a normal tensor: autograd may save it
+
+            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+            assert isinstance(critic_loss, Tensor)
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            with frozen(critic_params):
+                q_values_pi = torch.cat(self.critic(replay_data.observations, actions_pi), dim=1)
+            min_qf_pi, _ = torch.min(q_values_pi, dim=1, keepdim=True)
+            actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+            actor_losses.append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            if gradient_step % self.target_update_interval == 0:
+                foreach_polyak_update(critic_params, target_params, self.tau)
+                foreach_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", np.mean(ent_coefs))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if len(ent_coef_losses) > 0:
+            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+
+
+__all__ = ["GraphSAC", "foreach_polyak_update", "frozen"]
