@@ -185,7 +185,7 @@ def plot_generalisation(models: Mapping[str, Sequence[Dict[str, Any]]], output: 
 
 # -------------------------------------------------------------- attention
 def _dense_convs(policy: Any) -> List[Any]:
-    from sb3_blocks.models.extractors import DenseGATv2Conv
+    from sb3_blocks.models.gatv2 import DenseGATv2Conv
 
     extractor = getattr(getattr(policy, "actor", policy), "features_extractor", None)
     if extractor is None:

@@ -17,19 +17,8 @@
   switches them off).
 """
 
-from sb3_blocks.models.extractors import (
-    BACKENDS,
-    NETWORKS,
-    POOLINGS,
-    DenseGATv2Conv,
-    DenseGraphNetwork,
-    DensePooling,
-    EnsembleLayerNorm,
-    EnsembleLinear,
-    GraphFeaturesExtractor,
-    PyGGraphNetwork,
-    make_graph_network,
-)
+from sb3_blocks.models.extractors import GraphFeaturesExtractor
+from sb3_blocks.models.gatv2 import DenseGATv2Conv, DenseGraphNetwork
 from sb3_blocks.models.graph import (
     NODE_DIM,
     BlockGraph,
@@ -39,6 +28,7 @@ from sb3_blocks.models.graph import (
     complete_edge_index,
 )
 from sb3_blocks.models.kernels import attention_kernel, set_attention_kernel, use_attention_kernel
+from sb3_blocks.models.layers import EnsembleLayerNorm, EnsembleLinear
 from sb3_blocks.models.policies import (
     GRAPH_KWARGS,
     GraphContinuousCritic,
@@ -46,6 +36,9 @@ from sb3_blocks.models.policies import (
     GraphQNetwork,
     GraphSACPolicy,
 )
+from sb3_blocks.models.pooling import POOLINGS, DensePooling
+from sb3_blocks.models.pyg import PyGGraphNetwork
+from sb3_blocks.models.registry import BACKENDS, NETWORKS, make_graph_network
 from sb3_blocks.models.relational import (
     RELATIONAL_NETWORKS,
     DeepSetNetwork,

@@ -1,14 +1,14 @@
 r"""Fused CPU kernels for the GATv2 rounds (attention, biases, mask, LayerNorm, LeakyReLU), in numba.
 
-On CPU, eager PyTorch computes GATv2's attention (:func:`~sb3_blocks.models.extractors.gatv2_attention`)
+On CPU, eager PyTorch computes GATv2's attention (:func:`~sb3_blocks.models.gatv2.gatv2_attention`)
 as a dozen passes over a ``(K, B, N, N, H C)`` pair tensor, forward and backward; that
 memory traffic was half of a SAC gradient step at ``N = 3`` (``BENCHMARKS.md``).  The two
 kernels here loop over the pairs ``(i, j)`` of each sample once and never build the pair
 tensor: the forward keeps only the ``(K, B, N, N, H)`` attention weights, the backward
 recomputes :math:`u_{ij} = x^r_i + x^l_j` from the node projections.  In
-:class:`~sb3_blocks.models.extractors.DenseGATv2Conv` they also add the projection bias,
+:class:`~sb3_blocks.models.gatv2.DenseGATv2Conv` they also add the projection bias,
 the output bias and the mask of the target nodes, and, in
-:class:`~sb3_blocks.models.extractors.DenseGraphNetwork`, apply the LayerNorm and LeakyReLU
+:class:`~sb3_blocks.models.gatv2.DenseGraphNetwork`, apply the LayerNorm and LeakyReLU
 that follow each round (the *epilogue*): separate passes over the nodes otherwise.
 
 They are used when numba is installed (``pip install "sb3-blocks[fast]"``), the tensors
@@ -26,7 +26,7 @@ so later processes load them in ~0.2 s.
 Layout of the node projections: one contiguous ``z (K, B, N, W)`` whose channels
 ``[0, HC)`` are :math:`x^l` and ``[r, r + HC)`` are :math:`x^r` (``r = HC``, ``W = 2 HC``
 for separate weights; ``r = 0``, ``W = HC`` for shared weights), as
-:class:`~sb3_blocks.models.extractors.DenseGATv2Conv`'s one ``[W_l | W_r]`` matmul makes it.
+:class:`~sb3_blocks.models.gatv2.DenseGATv2Conv`'s one ``[W_l | W_r]`` matmul makes it.
 """
 
 from __future__ import annotations

@@ -40,15 +40,12 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import Tensor, nn
 
-from sb3_blocks.models.extractors import (
-    DenseGraphNetwork,
-    EnsembleLinear,
-    GraphFeaturesExtractor,
-    PyGGraphNetwork,
-    make_graph_network,
-    xavier_uniform_,
-)
+from sb3_blocks.models.extractors import GraphFeaturesExtractor
+from sb3_blocks.models.gatv2 import DenseGraphNetwork
 from sb3_blocks.models.graph import BlockGraph
+from sb3_blocks.models.layers import EnsembleLinear, xavier_uniform_
+from sb3_blocks.models.pyg import PyGGraphNetwork
+from sb3_blocks.models.registry import make_graph_network
 from sb3_blocks.models.relational import RELATIONAL_NETWORKS
 
 #: Keyword arguments of the graph networks (those of :class:`GraphFeaturesExtractor`).

@@ -3,7 +3,7 @@ a full graph-network block, and a flat MLP baseline.
 
 Every network takes the nodes of :class:`~sb3_blocks.models.graph.BlockGraph` and the mask of
 the real nodes, and returns one vector per sample, with an ensemble axis ``K`` of
-independent copies as :class:`~sb3_blocks.models.extractors.DenseGraphNetwork` (so that the
+independent copies as :class:`~sb3_blocks.models.gatv2.DenseGraphNetwork` (so that the
 critics run as one batched pass):
 
 * **input:** nodes :math:`X \in \mathbb{R}^{(K | 1) \times B \times N \times F}` (or
@@ -12,8 +12,8 @@ critics run as one batched pass):
 
 Below, :math:`\sigma` is the activation (LeakyReLU by default), ``LN`` a LayerNorm
 (identity with ``layer_norm=False``), ``pool`` the masked pooling of
-:class:`~sb3_blocks.models.extractors.DensePooling` (attention, mean, max or sum) and every
-:math:`W` an :class:`~sb3_blocks.models.extractors.EnsembleLinear` (Xavier-uniform weights,
+:class:`~sb3_blocks.models.pooling.DensePooling` (attention, mean, max or sum) and every
+:math:`W` an :class:`~sb3_blocks.models.layers.EnsembleLinear` (Xavier-uniform weights,
 zero biases).  All but the MLP are permutation invariant and have parameters that do not
 depend on ``N`` (a state dict fits every number of blocks); padded nodes send and receive
 nothing and are left out of every sum and of the pooling.
@@ -60,7 +60,7 @@ iterated ``T`` times; the output is the global :math:`u^{(T)}` (``readout="globa
 of the observation space.
 
 :func:`make_relational_network` builds one by name (:data:`RELATIONAL_NETWORKS`) and checks its
-keyword arguments; :func:`~sb3_blocks.models.extractors.make_graph_network` and
+keyword arguments; :func:`~sb3_blocks.models.registry.make_graph_network` and
 :class:`~sb3_blocks.models.extractors.GraphFeaturesExtractor` select it with ``network=``.
 """
 
@@ -73,17 +73,16 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sb3_blocks.models.extractors import (
+from sb3_blocks.models.gatv2 import DenseGraphNetwork
+from sb3_blocks.models.layers import (
     MASK_FILL,
-    POOLINGS,
-    DenseGraphNetwork,
-    DensePooling,
     EnsembleLayerNorm,
     EnsembleLinear,
-    _check_positive,
-    _choice,
+    check_choice,
+    check_positive,
     xavier_uniform_,
 )
+from sb3_blocks.models.pooling import POOLINGS, DensePooling
 
 READOUTS = ("global", "nodes")
 
@@ -151,7 +150,7 @@ class DeepSetNetwork(_ResetMixin, nn.Module):
 
     with :math:`\rho(p) = W_\rho\, \sigma(\dots \sigma(W_1 p + b_1) \dots) + b_\rho`
     (``rho_layers`` hidden layers of ``embed_dim``).  The nodes never see each other: the
-    ablation of message passing in :class:`~sb3_blocks.models.extractors.DenseGraphNetwork`
+    ablation of message passing in :class:`~sb3_blocks.models.gatv2.DenseGraphNetwork`
     (same embedding, per-node layers instead of GATv2 rounds, same pooling).
 
     :param in_channels: node size ``F`` (28 for the actor, 28 + action size for the critics)
@@ -183,10 +182,10 @@ class DeepSetNetwork(_ResetMixin, nn.Module):
         n_ensemble: int = 1,
     ) -> None:
         super().__init__()
-        self.in_channels = _check_positive("in_channels", in_channels)
-        self.embed_dim = _check_positive("embed_dim", embed_dim)
-        self.n_rounds = _check_positive("n_rounds", n_rounds)
-        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.in_channels = check_positive("in_channels", in_channels)
+        self.embed_dim = check_positive("embed_dim", embed_dim)
+        self.n_rounds = check_positive("n_rounds", n_rounds)
+        self.n_ensemble = check_positive("n_ensemble", n_ensemble)
         if isinstance(rho_layers, bool) or int(rho_layers) != rho_layers or rho_layers < 0:
             raise ValueError(f"rho_layers must be a non-negative integer, got {rho_layers!r}")
         self.rho_layers = int(rho_layers)
@@ -258,10 +257,10 @@ class SelfAttentionBlock(_ResetMixin, nn.Module):
         n_ensemble: int = 1,
     ) -> None:
         super().__init__()
-        self.channels = _check_positive("channels", channels)
-        self.heads = _check_positive("heads", heads)
-        self.ff_dim = _check_positive("ff_dim", ff_dim)
-        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.channels = check_positive("channels", channels)
+        self.heads = check_positive("heads", heads)
+        self.ff_dim = check_positive("ff_dim", ff_dim)
+        self.n_ensemble = check_positive("n_ensemble", n_ensemble)
         if channels % heads:
             raise ValueError(f"embed_dim ({channels}) must be divisible by heads ({heads}) for self-attention")
         self.qkv = EnsembleLinear(channels, 3 * channels, n_ensemble)
@@ -349,13 +348,13 @@ class SelfAttentionNetwork(_ResetMixin, nn.Module):
         n_ensemble: int = 1,
     ) -> None:
         super().__init__()
-        self.in_channels = _check_positive("in_channels", in_channels)
-        self.embed_dim = _check_positive("embed_dim", embed_dim)
-        self.n_rounds = _check_positive("n_rounds", n_rounds)
-        self.heads = _check_positive("heads", heads)
-        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.in_channels = check_positive("in_channels", in_channels)
+        self.embed_dim = check_positive("embed_dim", embed_dim)
+        self.n_rounds = check_positive("n_rounds", n_rounds)
+        self.heads = check_positive("heads", heads)
+        self.n_ensemble = check_positive("n_ensemble", n_ensemble)
         self.shared_rounds = bool(shared_rounds)
-        self.ff_dim = 2 * embed_dim if ff_dim is None else _check_positive("ff_dim", ff_dim)
+        self.ff_dim = 2 * embed_dim if ff_dim is None else check_positive("ff_dim", ff_dim)
         self.embed = EnsembleLinear(in_channels, embed_dim, n_ensemble)
         self.act = activation_fn()
         self.blocks = nn.ModuleList(
@@ -465,14 +464,14 @@ class GraphNetworkBlock(_ResetMixin, nn.Module):
         n_ensemble: int = 1,
     ) -> None:
         super().__init__()
-        self.in_channels = _check_positive("in_channels", in_channels)
-        self.embed_dim = _check_positive("embed_dim", embed_dim)
-        self.n_rounds = _check_positive("n_rounds", n_rounds)
-        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
+        self.in_channels = check_positive("in_channels", in_channels)
+        self.embed_dim = check_positive("embed_dim", embed_dim)
+        self.n_rounds = check_positive("n_rounds", n_rounds)
+        self.n_ensemble = check_positive("n_ensemble", n_ensemble)
         self.shared_rounds = bool(shared_rounds)
         self.layer_norm = bool(layer_norm)
-        self.readout = _choice("readout", readout, READOUTS)
-        _choice("pooling", pooling, POOLINGS)
+        self.readout = check_choice("readout", readout, READOUTS)
+        check_choice("pooling", pooling, POOLINGS)
         if readout == "global" and pooling != "attention":
             raise ValueError(
                 f"pooling={pooling!r} applies to the graph network only with readout='nodes' "
@@ -595,11 +594,11 @@ class MLPNetwork(_ResetMixin, nn.Module):
                 "network='mlp' needs n_nodes, the fixed number of blocks of the observation space "
                 "(GraphFeaturesExtractor and GraphSACPolicy pass it)"
             )
-        self.in_channels = _check_positive("in_channels", in_channels)
-        self.n_nodes = _check_positive("n_nodes", n_nodes)
-        self.embed_dim = _check_positive("embed_dim", embed_dim)
-        self.n_ensemble = _check_positive("n_ensemble", n_ensemble)
-        self.mlp_layers = tuple(_check_positive("mlp_layers entry", size) for size in mlp_layers)
+        self.in_channels = check_positive("in_channels", in_channels)
+        self.n_nodes = check_positive("n_nodes", n_nodes)
+        self.embed_dim = check_positive("embed_dim", embed_dim)
+        self.n_ensemble = check_positive("n_ensemble", n_ensemble)
+        self.mlp_layers = tuple(check_positive("mlp_layers entry", size) for size in mlp_layers)
         self.layer_norm = bool(layer_norm)
         sizes = [self.n_nodes * self.in_channels, *self.mlp_layers]
         layers: List[nn.Module] = []
@@ -694,7 +693,7 @@ def make_relational_network(
     :raises ValueError: for an unknown network or keyword argument, or a GATv2 setting that
         does not apply
     """
-    _choice("network", network, tuple(RELATIONAL_NETWORKS))
+    check_choice("network", network, tuple(RELATIONAL_NETWORKS))
     accepted = network_kwargs(network)
     unknown = sorted(key for key in kwargs if key not in accepted and key not in _GATV2_DEFAULTS)
     if unknown:

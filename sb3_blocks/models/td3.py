@@ -39,8 +39,11 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
-from sb3_blocks.models.extractors import DenseGraphNetwork, GraphFeaturesExtractor, PyGGraphNetwork, xavier_uniform_
+from sb3_blocks.models.extractors import GraphFeaturesExtractor
+from sb3_blocks.models.gatv2 import DenseGraphNetwork
+from sb3_blocks.models.layers import xavier_uniform_
 from sb3_blocks.models.policies import GRAPH_KWARGS, GraphContinuousCritic, default_optimizer_kwargs
+from sb3_blocks.models.pyg import PyGGraphNetwork
 from sb3_blocks.models.relational import RELATIONAL_NETWORKS
 
 

@@ -22,7 +22,8 @@ from sb3_blocks.models import (
     complete_edge_index,
     kernels,
 )
-from sb3_blocks.models.extractors import MASK_FILL, _gatv2_attention_autograd, _GATv2Attention, gatv2_attention
+from sb3_blocks.models.gatv2 import _gatv2_attention_autograd, _GATv2Attention, gatv2_attention
+from sb3_blocks.models.layers import MASK_FILL
 
 torch.set_num_threads(1)
 

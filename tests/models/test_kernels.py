@@ -14,7 +14,8 @@ from stable_baselines3 import SAC
 
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models import DenseGATv2Conv, DenseGraphNetwork, kernels
-from sb3_blocks.models.extractors import MASK_FILL, _GATv2Attention
+from sb3_blocks.models.gatv2 import _GATv2Attention
+from sb3_blocks.models.layers import MASK_FILL
 from tests.models.helpers import _her_model, _observations, _permute_blocks, _policy
 
 pytest.importorskip("numba")
