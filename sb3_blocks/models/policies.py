@@ -29,7 +29,7 @@ Usage::
 
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Tuple, Type, Union, cast
+from typing import Any, Dict, Iterable, List, Optional, Tuple, Type, Union, cast
 
 import torch
 from gymnasium import spaces
@@ -244,7 +244,139 @@ def default_optimizer_kwargs(
     return kwargs
 
 
-class GraphSACPolicy(SACPolicy):
+def xavier_reset(layers: Iterable[Union[nn.Module, torch.Tensor]], gain: float = 1.0) -> None:
+    """Xavier-uniform weights (``gain``) and zero biases for every ``nn.Linear`` in ``layers``.
+
+    :param layers: modules (or parameters, such as a gSDE log-std); all but ``nn.Linear`` are skipped
+    :param gain: Xavier gain
+    """
+    with torch.no_grad():
+        for layer in layers:
+            if isinstance(layer, nn.Linear):
+                xavier_uniform_(layer.weight, layer.in_features, layer.out_features, gain)
+                nn.init.zeros_(layer.bias)
+
+
+class GraphPolicyOptions:
+    """The graph options of :class:`GraphSACPolicy`, :class:`~sb3_blocks.models.td3.GraphTD3Policy`
+    and :class:`~sb3_blocks.models.tqc.GraphTQCPolicy`: critics' graph keyword arguments,
+    fused critics, the actor's head gain and ``torch.compile``.
+
+    A mixin, listed before the SB3 policy class: the policy's ``__init__`` passes its
+    arguments through :meth:`_graph_init` to the SB3 ``__init__`` (which builds the
+    networks), and the graph options are saved with the model.
+    """
+
+    critic_graph_kwargs: Dict[str, Any]
+    fuse_critics: bool
+    head_init_gain: float
+    compile_networks: bool
+    critic_kwargs: Dict[str, Any]
+    device: torch.device
+
+    def _set_graph_options(
+        self,
+        features_extractor_kwargs: Optional[Dict[str, Any]],
+        critic_graph_kwargs: Optional[Dict[str, Any]],
+        fuse_critics: bool,
+        head_init_gain: float,
+        compile_networks: bool,
+        share_features_extractor: bool,
+    ) -> None:
+        """Check and store the graph options.
+
+        :param features_extractor_kwargs: the actor's extractor arguments (the critics'
+            default: their graph entries)
+        :param critic_graph_kwargs: the critics' graph-network arguments, or None
+        :param fuse_critics: evaluate the critics in one batched pass (dense backend)
+        :param head_init_gain: Xavier gain of the actor's output layers
+        :param compile_networks: ``torch.compile`` the graph networks
+        :param share_features_extractor: must be False
+        :raises ValueError: for ``share_features_extractor=True`` or a key of
+            ``critic_graph_kwargs`` that is not in :data:`GRAPH_KWARGS`
+        """
+        name = type(self).__name__
+        if share_features_extractor:
+            raise ValueError(
+                f"{name} needs share_features_extractor=False: its critics put the action into every "
+                "node, so they cannot reuse the actor's features"
+            )
+        if critic_graph_kwargs is not None:
+            wrong = [key for key in critic_graph_kwargs if key not in GRAPH_KWARGS]
+            if wrong:
+                raise ValueError(f"unknown critic_graph_kwargs {sorted(wrong)}; valid keys: {', '.join(GRAPH_KWARGS)}")
+            chosen = dict(critic_graph_kwargs)
+        else:
+            chosen = {k: v for k, v in (features_extractor_kwargs or {}).items() if k in GRAPH_KWARGS}
+        self.critic_graph_kwargs = chosen
+        self.fuse_critics = bool(fuse_critics)
+        self.head_init_gain = float(head_init_gain)
+        self.compile_networks = bool(compile_networks)
+
+    def _graph_init(self, arguments: Dict[str, Any]) -> Dict[str, Any]:
+        """Store the graph options of a policy's ``__init__`` arguments; return the others, as
+        keyword arguments of the SB3 policy's ``__init__``, with the graph defaults
+        (``net_arch`` ``[64, 64, 64]``, fused Adam, no shared extractor).
+
+        :param arguments: the policy ``__init__``'s ``locals()`` (``self`` and ``__class__``
+            are dropped)
+        :return: the SB3 policy's keyword arguments
+        :raises ValueError: as :meth:`_set_graph_options`
+        """
+        kwargs = {k: v for k, v in arguments.items() if k not in ("self", "__class__")}
+        self._set_graph_options(
+            kwargs["features_extractor_kwargs"],
+            kwargs.pop("critic_graph_kwargs"),
+            kwargs.pop("fuse_critics"),
+            kwargs.pop("head_init_gain"),
+            kwargs.pop("compile_networks"),
+            kwargs["share_features_extractor"],
+        )
+        if kwargs["net_arch"] is None:
+            kwargs["net_arch"] = [64, 64, 64]
+        kwargs["optimizer_kwargs"] = default_optimizer_kwargs(kwargs["optimizer_class"], kwargs["optimizer_kwargs"])
+        return kwargs
+
+    def _get_constructor_parameters(self) -> Dict[str, Any]:
+        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data.update(
+            critic_graph_kwargs=self.critic_graph_kwargs,
+            fuse_critics=self.fuse_critics,
+            head_init_gain=self.head_init_gain,
+            compile_networks=self.compile_networks,
+        )
+        return data
+
+    def _compile_graph_networks(self, module: nn.Module) -> None:
+        """``torch.compile`` the graph networks inside ``module`` when ``compile_networks`` is set."""
+        if not self.compile_networks:
+            return
+        graph_classes: Tuple[type, ...] = (DenseGraphNetwork, PyGGraphNetwork, *RELATIONAL_NETWORKS.values())
+        for child in module.modules():
+            if isinstance(child, graph_classes):
+                child.compile()
+
+    def _graph_critic(
+        self, features_extractor: Optional[BaseFeaturesExtractor], critic_class: Type[GraphContinuousCritic]
+    ) -> GraphContinuousCritic:
+        """A graph critic of ``critic_class`` from the SB3 policy's ``critic_kwargs``.
+
+        :param features_extractor: must be None (the critics build their own graph networks)
+        :param critic_class: :class:`GraphContinuousCritic` or a subclass
+        :raises ValueError: for a features extractor
+        """
+        if features_extractor is not None:
+            raise ValueError(f"{critic_class.__name__} builds its own graph networks; pass no features extractor")
+        critic = critic_class(
+            **self.critic_kwargs,
+            graph_kwargs=self.critic_graph_kwargs,
+            fuse_critics=self.fuse_critics,
+        ).to(self.device)
+        self._compile_graph_networks(critic)
+        return critic
+
+
+class GraphSACPolicy(GraphPolicyOptions, SACPolicy):
     r"""SAC policy with a relational actor and relational critics (seed 000, Table 2).
 
     Accepts every argument of SB3's :class:`~stable_baselines3.sac.policies.SACPolicy`, with
@@ -315,50 +447,7 @@ class GraphSACPolicy(SACPolicy):
         head_init_gain: float = 0.01,
         compile_networks: bool = False,
     ) -> None:
-        if share_features_extractor:
-            raise ValueError(
-                "GraphSACPolicy needs share_features_extractor=False: its critics put the action into "
-                "every node, so they cannot reuse the actor's features"
-            )
-        if critic_graph_kwargs is None:
-            source = features_extractor_kwargs or {}
-            critic_graph_kwargs = {key: value for key, value in source.items() if key in GRAPH_KWARGS}
-        unknown = sorted(set(critic_graph_kwargs) - set(GRAPH_KWARGS))
-        if unknown:
-            raise ValueError(f"unknown critic_graph_kwargs {unknown}; valid keys: {', '.join(GRAPH_KWARGS)}")
-        # Set before SACPolicy.__init__, which builds the networks (make_actor / make_critic).
-        self.critic_graph_kwargs = dict(critic_graph_kwargs)
-        self.fuse_critics = bool(fuse_critics)
-        self.head_init_gain = float(head_init_gain)
-        self.compile_networks = bool(compile_networks)
-        super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net_arch=[64, 64, 64] if net_arch is None else net_arch,
-            activation_fn=activation_fn,
-            use_sde=use_sde,
-            log_std_init=log_std_init,
-            use_expln=use_expln,
-            clip_mean=clip_mean,
-            features_extractor_class=features_extractor_class,
-            features_extractor_kwargs=features_extractor_kwargs,
-            normalize_images=normalize_images,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=default_optimizer_kwargs(optimizer_class, optimizer_kwargs),
-            n_critics=n_critics,
-            share_features_extractor=False,
-        )
-
-    def _get_constructor_parameters(self) -> Dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            critic_graph_kwargs=self.critic_graph_kwargs,
-            fuse_critics=self.fuse_critics,
-            head_init_gain=self.head_init_gain,
-            compile_networks=self.compile_networks,
-        )
-        return data
+        super().__init__(**self._graph_init(locals()))
 
     def set_training_mode(self, mode: bool) -> None:
         """SB3's ``SACPolicy.set_training_mode``: the actor and the critics to training
@@ -385,37 +474,16 @@ class GraphSACPolicy(SACPolicy):
             module.__dict__["training"] = mode
         self.__dict__["training"] = mode
 
-    def _maybe_compile(self, module: nn.Module) -> None:
-        if self.compile_networks:
-            for child in module.modules():
-                if isinstance(child, (DenseGraphNetwork, PyGGraphNetwork, *RELATIONAL_NETWORKS.values())):
-                    child.compile()
-
     def make_actor(self, features_extractor: Optional[BaseFeaturesExtractor] = None) -> Actor:
         """SB3's actor, re-initialised: Xavier hidden layers, small Xavier mean/log-std heads."""
         actor = super().make_actor(features_extractor)
-        with torch.no_grad():
-            for module in actor.latent_pi.modules():
-                if isinstance(module, nn.Linear):
-                    xavier_uniform_(module.weight, module.in_features, module.out_features)
-                    nn.init.zeros_(module.bias)
-            for head in (actor.mu, actor.log_std):
-                if isinstance(head, nn.Linear):  # with gSDE, log_std is a parameter set by SB3
-                    xavier_uniform_(head.weight, head.in_features, head.out_features, self.head_init_gain)
-                    nn.init.zeros_(head.bias)
-        self._maybe_compile(actor)
+        xavier_reset(actor.latent_pi.modules())
+        xavier_reset([actor.mu, actor.log_std], self.head_init_gain)  # with gSDE, log_std is a parameter: skipped
+        self._compile_graph_networks(actor)
         return actor
 
     def make_critic(self, features_extractor: Optional[BaseFeaturesExtractor] = None) -> GraphContinuousCritic:  # type: ignore[override]
-        if features_extractor is not None:
-            raise ValueError("GraphContinuousCritic builds its own graph networks; it takes no features extractor")
-        critic = GraphContinuousCritic(
-            **self.critic_kwargs,  # type: ignore[arg-type]
-            graph_kwargs=self.critic_graph_kwargs,
-            fuse_critics=self.fuse_critics,
-        ).to(self.device)
-        self._maybe_compile(critic)
-        return critic
+        return self._graph_critic(features_extractor, GraphContinuousCritic)
 
 
 GraphPolicy = GraphSACPolicy
@@ -425,7 +493,9 @@ __all__ = [
     "GRAPH_KWARGS",
     "GraphContinuousCritic",
     "GraphPolicy",
+    "GraphPolicyOptions",
     "GraphQNetwork",
     "GraphSACPolicy",
     "default_optimizer_kwargs",
+    "xavier_reset",
 ]

@@ -20,13 +20,14 @@ Usage::
     model = GraphTD3("GraphPolicy", env, action_noise=normal_action_noise(0.1),
                      replay_buffer_class=HerReplayBuffer)
 
-:class:`GraphPolicyOptions` holds the graph options that this policy shares with
+:class:`~sb3_blocks.models.policies.GraphPolicyOptions` holds the graph options that this
+policy shares with :class:`~sb3_blocks.models.policies.GraphSACPolicy` and
 :class:`~sb3_blocks.models.tqc.GraphTQCPolicy`.
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Dict, Iterable, List, Optional, Tuple, Type, Union
+from typing import Any, ClassVar, Dict, List, Optional, Type, Union
 
 import numpy as np
 import torch
@@ -40,11 +41,7 @@ from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
 from sb3_blocks.models.extractors import GraphFeaturesExtractor
-from sb3_blocks.models.gatv2 import DenseGraphNetwork
-from sb3_blocks.models.layers import xavier_uniform_
-from sb3_blocks.models.policies import GRAPH_KWARGS, GraphContinuousCritic, default_optimizer_kwargs
-from sb3_blocks.models.pyg import PyGGraphNetwork
-from sb3_blocks.models.relational import RELATIONAL_NETWORKS
+from sb3_blocks.models.policies import GraphContinuousCritic, GraphPolicyOptions, xavier_reset
 
 
 def normal_action_noise(std: float, n_actions: int = 4) -> NormalActionNoise:
@@ -60,138 +57,6 @@ def normal_action_noise(std: float, n_actions: int = 4) -> NormalActionNoise:
     if std < 0 or n_actions < 1:
         raise ValueError(f"normal_action_noise needs std >= 0 and n_actions >= 1, got std={std}, n_actions={n_actions}")
     return NormalActionNoise(mean=np.zeros(n_actions), sigma=np.full(n_actions, float(std)))
-
-
-def xavier_reset(layers: Iterable[Union[nn.Module, torch.Tensor]], gain: float = 1.0) -> None:
-    """Xavier-uniform weights (``gain``) and zero biases for every ``nn.Linear`` in ``layers``.
-
-    :param layers: modules (or parameters, such as a gSDE log-std); all but ``nn.Linear`` are skipped
-    :param gain: Xavier gain
-    """
-    with torch.no_grad():
-        for layer in layers:
-            if isinstance(layer, nn.Linear):
-                xavier_uniform_(layer.weight, layer.in_features, layer.out_features, gain)
-                nn.init.zeros_(layer.bias)
-
-
-class GraphPolicyOptions:
-    """The graph options of :class:`GraphTD3Policy` and :class:`~sb3_blocks.models.tqc.GraphTQCPolicy`
-    (those of :class:`~sb3_blocks.models.policies.GraphSACPolicy`): critics' graph keyword
-    arguments, fused critics, the actor's head gain and ``torch.compile``.
-
-    A mixin, listed before the SB3 policy class: the policy's ``__init__`` passes its
-    arguments through :meth:`_graph_init` to the SB3 ``__init__`` (which builds the
-    networks), and the graph options are saved with the model.
-    """
-
-    critic_graph_kwargs: Dict[str, Any]
-    fuse_critics: bool
-    head_init_gain: float
-    compile_networks: bool
-    critic_kwargs: Dict[str, Any]
-    device: torch.device
-
-    def _set_graph_options(
-        self,
-        features_extractor_kwargs: Optional[Dict[str, Any]],
-        critic_graph_kwargs: Optional[Dict[str, Any]],
-        fuse_critics: bool,
-        head_init_gain: float,
-        compile_networks: bool,
-        share_features_extractor: bool,
-    ) -> None:
-        """Check and store the graph options.
-
-        :param features_extractor_kwargs: the actor's extractor arguments (the critics'
-            default: their graph entries)
-        :param critic_graph_kwargs: the critics' graph-network arguments, or None
-        :param fuse_critics: evaluate the critics in one batched pass (dense backend)
-        :param head_init_gain: Xavier gain of the actor's output layers
-        :param compile_networks: ``torch.compile`` the graph networks
-        :param share_features_extractor: must be False
-        :raises ValueError: for ``share_features_extractor=True`` or a key of
-            ``critic_graph_kwargs`` that is not in :data:`~sb3_blocks.models.policies.GRAPH_KWARGS`
-        """
-        name = type(self).__name__
-        if share_features_extractor:
-            raise ValueError(
-                f"{name} needs share_features_extractor=False: its critics put the action into every "
-                "node, so they cannot reuse the actor's features"
-            )
-        if critic_graph_kwargs is not None:
-            wrong = [key for key in critic_graph_kwargs if key not in GRAPH_KWARGS]
-            if wrong:
-                raise ValueError(f"unknown critic_graph_kwargs {sorted(wrong)}; valid keys: {', '.join(GRAPH_KWARGS)}")
-            chosen = dict(critic_graph_kwargs)
-        else:
-            chosen = {k: v for k, v in (features_extractor_kwargs or {}).items() if k in GRAPH_KWARGS}
-        self.critic_graph_kwargs = chosen
-        self.fuse_critics = bool(fuse_critics)
-        self.head_init_gain = float(head_init_gain)
-        self.compile_networks = bool(compile_networks)
-
-    def _graph_init(self, arguments: Dict[str, Any]) -> Dict[str, Any]:
-        """Store the graph options of a policy's ``__init__`` arguments; return the others, as
-        keyword arguments of the SB3 policy's ``__init__``, with the graph defaults
-        (``net_arch`` ``[64, 64, 64]``, fused Adam, no shared extractor).
-
-        :param arguments: the policy ``__init__``'s ``locals()`` (``self`` and ``__class__``
-            are dropped)
-        :return: the SB3 policy's keyword arguments
-        :raises ValueError: as :meth:`_set_graph_options`
-        """
-        kwargs = {k: v for k, v in arguments.items() if k not in ("self", "__class__")}
-        self._set_graph_options(
-            kwargs["features_extractor_kwargs"],
-            kwargs.pop("critic_graph_kwargs"),
-            kwargs.pop("fuse_critics"),
-            kwargs.pop("head_init_gain"),
-            kwargs.pop("compile_networks"),
-            kwargs["share_features_extractor"],
-        )
-        if kwargs["net_arch"] is None:
-            kwargs["net_arch"] = [64, 64, 64]
-        kwargs["optimizer_kwargs"] = default_optimizer_kwargs(kwargs["optimizer_class"], kwargs["optimizer_kwargs"])
-        return kwargs
-
-    def _get_constructor_parameters(self) -> Dict[str, Any]:
-        data = super()._get_constructor_parameters()  # type: ignore[misc]
-        data.update(
-            critic_graph_kwargs=self.critic_graph_kwargs,
-            fuse_critics=self.fuse_critics,
-            head_init_gain=self.head_init_gain,
-            compile_networks=self.compile_networks,
-        )
-        return data
-
-    def _compile_graph_networks(self, module: nn.Module) -> None:
-        """``torch.compile`` the graph networks inside ``module`` when ``compile_networks`` is set."""
-        if not self.compile_networks:
-            return
-        graph_classes: Tuple[type, ...] = (DenseGraphNetwork, PyGGraphNetwork, *RELATIONAL_NETWORKS.values())
-        for child in module.modules():
-            if isinstance(child, graph_classes):
-                child.compile()
-
-    def _graph_critic(
-        self, features_extractor: Optional[BaseFeaturesExtractor], critic_class: Type[GraphContinuousCritic]
-    ) -> GraphContinuousCritic:
-        """A graph critic of ``critic_class`` from the SB3 policy's ``critic_kwargs``.
-
-        :param features_extractor: must be None (the critics build their own graph networks)
-        :param critic_class: :class:`~sb3_blocks.models.policies.GraphContinuousCritic` or a subclass
-        :raises ValueError: for a features extractor
-        """
-        if features_extractor is not None:
-            raise ValueError(f"{critic_class.__name__} builds its own graph networks; pass no features extractor")
-        critic = critic_class(
-            **self.critic_kwargs,
-            graph_kwargs=self.critic_graph_kwargs,
-            fuse_critics=self.fuse_critics,
-        ).to(self.device)
-        self._compile_graph_networks(critic)
-        return critic
 
 
 class GraphTD3Policy(GraphPolicyOptions, TD3Policy):
@@ -278,4 +143,4 @@ class GraphTD3(TD3):
     }
 
 
-__all__ = ["GraphPolicyOptions", "GraphTD3", "GraphTD3Policy", "normal_action_noise", "xavier_reset"]
+__all__ = ["GraphTD3", "GraphTD3Policy", "normal_action_noise"]

@@ -36,8 +36,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import Tensor, nn
 
 from sb3_blocks.models.extractors import GraphFeaturesExtractor
-from sb3_blocks.models.policies import GraphContinuousCritic
-from sb3_blocks.models.td3 import GraphPolicyOptions, xavier_reset
+from sb3_blocks.models.policies import GraphContinuousCritic, GraphPolicyOptions, xavier_reset
 
 
 class GraphQuantileCritic(GraphContinuousCritic):

@@ -212,7 +212,7 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
     if network is None:
         return dict(hyperparams)
     from sb3_blocks.models import NETWORKS, GraphFeaturesExtractor, GraphSACPolicy, network_kwargs
-    from sb3_blocks.models.td3 import GraphPolicyOptions
+    from sb3_blocks.models.policies import GraphPolicyOptions
 
     if network not in NETWORKS:
         raise ConfigError(f"unknown network {network!r}; valid: {', '.join(NETWORKS)}")
