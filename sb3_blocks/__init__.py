@@ -2,6 +2,10 @@
 
 ``import sb3_blocks`` registers the ``FetchBlockConstruction_*`` Gymnasium environments.
 :func:`load_pretrained` loads a shipped model by name (:func:`pretrained_models` lists them).
+
+The method is that of A. Azize (2021), *Bolts and Nuts of Multi-Object Manipulation using
+Relational Reinforcement Learning* (Ecole Polytechnique - InstaDeep), cited in the docstrings
+as "Azize 2021, section / table".
 """
 
 from sb3_blocks import envs  # noqa: F401  (registers the environments)

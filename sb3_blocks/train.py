@@ -1,6 +1,6 @@
 """Train an agent: ``python -m sb3_blocks.train [--env ID | --curriculum FILE] ...``.
 
-Without ``--env`` or ``--curriculum`` it runs seed 000's curriculum
+Without ``--env`` or ``--curriculum`` it runs the curriculum of Azize 2021 (section 6.3)
 (``hyperparams/curriculum/paper.yml``).  Flags follow rl-zoo3's names.  Examples::
 
     python -m sb3_blocks.train -n 20000                       # the paper curriculum, 20k steps

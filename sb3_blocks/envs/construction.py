@@ -45,7 +45,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     """Stack, arrange or build with N blocks using a Fetch arm.
 
     A re-implementation of Li et al.'s ``FetchBlockConstruction`` on Gymnasium, the
-    ``mujoco`` bindings and gymnasium-robotics' Fetch assets, with seed 000's additions.
+    ``mujoco`` bindings and gymnasium-robotics' Fetch assets, with the additions of Azize 2021.
 
     **Action Space**
 
@@ -74,7 +74,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     With ``d_i`` the distance of block ``i`` to its goal and ``eps = 0.05`` m
     (see :mod:`sb3_blocks.envs.rewards`): ``Sparse``: -1 while any block is misplaced;
     ``Incremental``: minus the number of misplaced blocks; with every block placed both give
-    +1 when the gripper is more than ``2 eps`` from every goal ("gripper away", seed 000
+    +1 when the gripper is more than ``2 eps`` from every goal ("gripper away", Azize 2021,
     section 6.3) and 0 otherwise.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
@@ -103,7 +103,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     **Arguments**
 
     :param n_blocks: number of blocks (1..17), or a ``(min, max)`` pair to draw the number
-        uniformly at every reset (diversified batching, seed 000 section 5.4; padded to ``max``)
+        uniformly at every reset (diversified batching, Azize 2021, section 5.4; padded to ``max``)
     :param reward_type: ``"Sparse"``, ``"Incremental"``, ``"Block1Only"`` or ``"Dense"``
     :param case: ``"Singletower"``, ``"Pyramid"``, ``"Multitower"`` or ``"All"``
     :param stack_only: single-tower goals are a full tower (True) or mostly on the table

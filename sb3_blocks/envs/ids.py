@@ -10,9 +10,9 @@ sb3-blocks extends it with optional fields (all documented in the README):
   blocks is drawn uniformly from ``A..B`` at every reset (observations padded to ``B``).
 * ``_{M}Maxblocks`` before ``-v1``: observations and goals padded to ``M >= N`` blocks,
   with a ``block_mask`` entry, so that one observation space serves every ``N <= M``.
-* ``_Simple`` before ``-v1``: seed 000's "Simple case": one block starts at its goal.
+* ``_Simple`` before ``-v1``: the "Simple case" of Azize 2021 (section 6.3): one block starts at its goal.
 
-The render-size field is also accepted in seed 000's spelling ``42RenderSize``; the
+The render-size field is also accepted in the paper's spelling ``42RenderSize`` (Azize 2021); the
 canonical spelling (the one :func:`format_env_id` writes) is ``42Rendersize``.
 """
 
@@ -81,7 +81,7 @@ class EnvId:
     :param obs_type: one of :data:`OBS_TYPES`
     :param n_blocks_min: if set, the number of blocks is drawn from ``n_blocks_min..n_blocks`` per episode
     :param max_blocks: if set, observations are padded to this many blocks
-    :param simple_case: whether one block starts at its goal (seed 000 section 6.3)
+    :param simple_case: whether one block starts at its goal (Azize 2021, section 6.3)
     """
 
     n_blocks: int

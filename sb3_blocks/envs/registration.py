@@ -3,7 +3,7 @@
 The table (:func:`registered_ids`):
 
 * the original family: ``N = 1..17`` x rewards x render sizes 42 / 84 x Stackonly x cases,
-  also under seed 000's spelling ``{R}RenderSize``;
+  also under the paper's spelling (Azize 2021) ``{R}RenderSize``;
 * ``_Simple`` (one block starts at its goal) for every original id with ``N >= 2``;
 * ``1to{B}Blocks`` (number of blocks drawn per episode, ``B = 2..17``);
 * ``_{M}Maxblocks`` (padded observations) for every ``N < M``, ``M`` in :data:`PADDED_SIZES`.
@@ -54,7 +54,7 @@ def registered_ids() -> Iterator[EnvId]:
 
 
 def seed_spelling(env_id: str) -> str:
-    """The same id in seed 000's spelling of the render-size field (``42RenderSize``)."""
+    """The same id in the paper's spelling (Azize 2021) of the render-size field (``42RenderSize``)."""
     return env_id.replace("Rendersize_", "RenderSize_")
 
 

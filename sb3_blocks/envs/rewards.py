@@ -27,6 +27,8 @@ from typing import Tuple
 
 import numpy as np
 
+from sb3_blocks.envs.layout import GOAL_DIM, GRIPPER_GOAL_DIM, goal_dim
+
 #: A block is at its goal when its centre is within this distance (metres).
 DISTANCE_THRESHOLD = 0.05
 
@@ -34,10 +36,11 @@ DISTANCE_THRESHOLD = 0.05
 def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """``(..., 3M + 3)`` -> block positions ``(..., M, 3)`` and gripper slot ``(..., 3)``."""
     goal = np.asarray(goal, dtype=np.float64)
-    if goal.ndim == 0 or goal.shape[-1] < 6 or goal.shape[-1] % 3 != 0:
+    size = goal.shape[-1] if goal.ndim else 0
+    if size < goal_dim(1) or (size - GRIPPER_GOAL_DIM) % GOAL_DIM != 0:
         raise ValueError(f"a goal has 3 * n_blocks + 3 entries (n_blocks >= 1); got shape {goal.shape}")
-    blocks = goal[..., :-3].reshape(goal.shape[:-1] + (-1, 3))
-    return blocks, goal[..., -3:]
+    blocks = goal[..., :-GRIPPER_GOAL_DIM].reshape(goal.shape[:-1] + (-1, GOAL_DIM))
+    return blocks, goal[..., -GRIPPER_GOAL_DIM:]
 
 
 def _evaluate(

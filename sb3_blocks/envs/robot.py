@@ -24,6 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_blocks.envs import scene
+from sb3_blocks.envs.layout import BLOCK_OBS_DIM, goal_dim, observation_dim
 
 #: MuJoCo steps per env step (timestep 0.002 s: 25 Hz control).
 N_SUBSTEPS = 20
@@ -37,10 +38,6 @@ INITIAL_SLIDES = {"robot0:slide0": 0.405, "robot0:slide1": 0.48, "robot0:slide2"
 GRIPPER_SETUP_OFFSET = np.array([-0.498, 0.005, -0.431 + 0.2])
 #: Steps run at setup to let the arm reach its start pose.
 SETUP_STEPS = 10
-#: Robot part of the observation.
-ROBOT_OBS_DIM = 10
-#: Per-block part of the observation.
-BLOCK_OBS_DIM = 15
 
 DEFAULT_CAMERA_CONFIG = {
     "distance": 1.0,
@@ -111,11 +108,11 @@ class FetchBlocksBaseEnv(gym.Env):
         self._renderer: Any = None
         self._render_data: Optional[mujoco.MjData] = None
 
-        goal_dim = 3 * self.n_slots + 3
+        goals = goal_dim(self.n_slots)
         obs_spaces: Dict[str, spaces.Space] = {
-            "observation": spaces.Box(-np.inf, np.inf, (ROBOT_OBS_DIM + BLOCK_OBS_DIM * self.n_slots,), np.float64),
-            "achieved_goal": spaces.Box(-np.inf, np.inf, (goal_dim,), np.float64),
-            "desired_goal": spaces.Box(-np.inf, np.inf, (goal_dim,), np.float64),
+            "observation": spaces.Box(-np.inf, np.inf, (observation_dim(self.n_slots),), np.float64),
+            "achieved_goal": spaces.Box(-np.inf, np.inf, (goals,), np.float64),
+            "desired_goal": spaces.Box(-np.inf, np.inf, (goals,), np.float64),
         }
         if self.padded:
             obs_spaces["block_mask"] = spaces.Box(0.0, 1.0, (self.n_slots,), np.float64)

@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import warnings
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
+from stable_baselines3.common.monitor import load_results
 
 
 def _pyplot() -> Any:
@@ -42,14 +42,6 @@ def write_video(frames: Sequence[np.ndarray], path: str, fps: int = 25) -> str:
 
 
 # ----------------------------------------------------------------- curves
-def read_monitor(path: Path) -> List[Dict[str, float]]:
-    """Episodes of one SB3 monitor file (first line: a JSON header)."""
-    lines = path.read_text().splitlines()
-    if not lines or not lines[0].startswith("#"):
-        raise ValueError(f"{path} is not an SB3 monitor file")
-    return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(lines[1:])]
-
-
 def load_run_curves(run_dir: str) -> Dict[str, Any]:
     """Training episodes (env steps at each episode's end, return, success) and evaluations
     of a run folder, with the steps at which stages began."""
@@ -59,17 +51,14 @@ def load_run_curves(run_dir: str) -> Dict[str, Any]:
         raise ValueError(f"{run} has no monitor/ folder (not a sb3_blocks run folder)")
     steps, returns, successes = [], [], []
     for piece in sorted(p for p in monitor.iterdir() if p.is_dir()):
+        if not any(piece.glob("*monitor.csv")):
+            continue
         start = int(piece.name.split("_")[0])
-        episodes = []
-        for file in sorted(piece.glob("*.monitor.csv")):
-            episodes += [(e.get("t", 0.0), e) for e in read_monitor(file)]
-        episodes.sort(key=lambda item: item[0])  # episodes of parallel envs in time order
-        total = start
-        for _, episode in episodes:
-            total += int(episode["l"])
-            steps.append(total)
-            returns.append(episode["r"])
-            successes.append(episode.get("is_success", np.nan))
+        frame = load_results(str(piece))  # every env's episodes, in time order
+        steps += (start + np.cumsum(frame["l"].to_numpy(dtype=np.int64))).tolist()
+        returns += frame["r"].astype(float).tolist()
+        success = frame["is_success"] if "is_success" in frame else np.full(len(frame), np.nan)
+        successes += np.asarray(success, dtype=float).tolist()
     history_file = run / "stage_history.json"
     history = json.loads(history_file.read_text()) if history_file.is_file() else []
     evaluations = [e for stage in history for e in stage.get("evaluations", [])]

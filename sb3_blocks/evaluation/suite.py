@@ -9,7 +9,7 @@
 * :func:`curve_table`: the single-tower rows as success against N (the ``generalisation``
   suite's table; :func:`sb3_blocks.evaluation.media.plot_generalisation` draws it).
 
-Failure modes (seed 000 section 6.4), from the episode's block states, for failed episodes:
+Failure modes (Azize 2021, section 6.4), from the episode's block states, for failed episodes:
 
 * ``fallen``: at the end some block's centre is below the table top (knocked off);
 * ``toppled``: every block was placed at some step but not at the end (the finished
@@ -34,6 +34,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_blocks.envs import EnvId, format_env_id, make_env, parse_env_id
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
+from sb3_blocks.envs.rewards import split_goal
 from sb3_blocks.envs.scene import TABLE_HALF_SIZE, TABLE_POS
 from sb3_blocks.training.checkpoint import load_networks
 from sb3_blocks.training.config import algorithms
@@ -195,7 +196,7 @@ def run_episodes(
                 break
         success = bool(info.get("is_success", 0.0))
         n = int(info.get("n_blocks", 0)) or None
-        block_z = obs["achieved_goal"][:-3].reshape(-1, 3)[:n, 2]
+        block_z = split_goal(obs["achieved_goal"])[0][:n, 2]
         episodes.append(Episode(success, total, length, failure_mode(block_z, ever, success)))
     return episodes
 
@@ -300,7 +301,7 @@ def markdown_table(
     lines = [header, "|---" * (len(rows) + 1) + "|"]
     lines.append("| ours | " + " | ".join(cell(r["success_rate"], r["success_std"]) for r in rows) + " |")
     if paper:
-        lines.append("| seed 000 | " + " | ".join(cell(*paper.get(r["label"], (None, None))) for r in rows) + " |")
+        lines.append("| Azize 2021 | " + " | ".join(cell(*paper.get(r["label"], (None, None))) for r in rows) + " |")
     lines.append("| mean return | " + " | ".join(f"{r['mean_return']:.1f}" for r in rows) + " |")
     lines.append("| mean length | " + " | ".join(f"{r['mean_length']:.0f}" for r in rows) + " |")
     for name in ("fallen", "toppled", "timeout"):

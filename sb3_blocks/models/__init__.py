@@ -1,4 +1,4 @@
-"""Relational networks for FetchBlockConstruction on Stable-Baselines3 (seed 000, section 5.2).
+"""Relational networks for FetchBlockConstruction on Stable-Baselines3 (Azize 2021, section 5.2).
 
 * :class:`GraphFeaturesExtractor`: a ``BaseFeaturesExtractor`` for any SB3 algorithm
   (``policy_kwargs=dict(features_extractor_class=GraphFeaturesExtractor)``).

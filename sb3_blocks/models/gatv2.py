@@ -1,6 +1,6 @@
 r"""GATv2 message passing over the blocks of a FetchBlockConstruction observation.
 
-The network of seed 000 (section 5.2, Table 2).  With nodes :math:`X_i` from
+The network of Azize 2021 (section 5.2, Table 2).  With nodes :math:`X_i` from
 :class:`~sb3_blocks.models.graph.BlockGraph` and a mask :math:`m_i` of the real nodes:
 
 .. math::

@@ -32,12 +32,12 @@ import torch
 from gymnasium import spaces
 from torch import Tensor, nn
 
-#: Robot part of ``observation``: gripper position (3), fingers (2), their velocities (3 + 2).
-ROBOT_DIM = 10
+from sb3_blocks.envs.layout import BLOCK_OBS_DIM, GOAL_DIM, ROBOT_OBS_DIM, goal_dim
+
+#: Robot part of ``observation`` (:mod:`sb3_blocks.envs.layout`).
+ROBOT_DIM = ROBOT_OBS_DIM
 #: Per-block part of ``observation``.
-BLOCK_DIM = 15
-#: Per-block part of ``desired_goal``.
-GOAL_DIM = 3
+BLOCK_DIM = BLOCK_OBS_DIM
 #: Size of one node, ``[robot, block i, goal i]``.
 NODE_DIM = ROBOT_DIM + BLOCK_DIM + GOAL_DIM
 #: Keys every FetchBlockConstruction observation has (``block_mask`` is optional).
@@ -82,9 +82,9 @@ def block_slots(observation_space: spaces.Space) -> Tuple[int, bool]:
         )
     for key in ("achieved_goal", "desired_goal"):
         dim = _flat_dim(observation_space[key], key)
-        if dim != GOAL_DIM * (n_slots + 1):
+        if dim != goal_dim(n_slots):
             raise ValueError(
-                f"{key} has {dim} entries, expected 3 M + 3 = {GOAL_DIM * (n_slots + 1)} "
+                f"{key} has {dim} entries, expected 3 M + 3 = {goal_dim(n_slots)} "
                 f"for the M = {n_slots} blocks of the observation"
             )
     padded = MASK_KEY in keys

@@ -3,7 +3,7 @@
 Every dense layer of :mod:`sb3_blocks.models` carries an *ensemble* axis ``K`` of
 independent copies (``n_ensemble``), so that several networks with their own weights (the
 two critics) run as one batched pass.  Weight matrices are Xavier-uniform initialised
-(seed 000, section 7.2.1), biases zero.
+(Azize 2021, section 7.2.1), biases zero.
 """
 
 from __future__ import annotations

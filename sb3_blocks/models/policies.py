@@ -377,7 +377,7 @@ class GraphPolicyOptions:
 
 
 class GraphSACPolicy(GraphPolicyOptions, SACPolicy):
-    r"""SAC policy with a relational actor and relational critics (seed 000, Table 2).
+    r"""SAC policy with a relational actor and relational critics (Azize 2021, Table 2).
 
     Accepts every argument of SB3's :class:`~stable_baselines3.sac.policies.SACPolicy`, with
     graph defaults, plus the graph ones below.  The graph network's settings are

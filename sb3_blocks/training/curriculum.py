@@ -1,4 +1,4 @@
-"""Curricula over environments (seed 000 sections 5.3, 6.3, 7.2.4) and the callback that
+"""Curricula over environments (Azize 2021, sections 5.3, 6.3, 7.2.4) and the callback that
 advances them.
 
 A curriculum file (YAML)::
@@ -15,7 +15,7 @@ A curriculum file (YAML)::
         eval_env: ...          # optional, default: env (with the curriculum's env_kwargs)
 
 Any key but ``stages`` is optional.  A one-stage file whose env draws the number of blocks
-per episode (``1to{B}Blocks``) is seed 000's diversified batching.  A run without a
+per episode (``1to{B}Blocks``) is the diversified batching of Azize 2021 (section 5.4).  A run without a
 curriculum is a single stage that never advances.
 """
 

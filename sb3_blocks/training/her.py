@@ -26,8 +26,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.her import HerReplayBuffer
 
-#: Entries at the end of FetchBlockConstruction goals that belong to the gripper, not a block.
-GRIPPER_GOAL_DIM = 3
+from sb3_blocks.envs.layout import GOAL_DIM, GRIPPER_GOAL_DIM
 
 
 class MovedGoalHerReplayBuffer(HerReplayBuffer):
@@ -60,7 +59,7 @@ class MovedGoalHerReplayBuffer(HerReplayBuffer):
         goals = super()._sample_goals(batch_indices, env_indices)
         achieved = self.observations["achieved_goal"][batch_indices, env_indices]
         blocks = goals.shape[-1] - GRIPPER_GOAL_DIM
-        moved = np.abs(goals[:, :blocks] - achieved[:, :blocks]).reshape(len(goals), -1, 3)
+        moved = np.abs(goals[:, :blocks] - achieved[:, :blocks]).reshape(len(goals), -1, GOAL_DIM)
         static = np.linalg.norm(moved, axis=-1).max(axis=-1) <= self.static_threshold
         if self.p_keep_static > 0:
             static &= np.random.random(len(goals)) >= self.p_keep_static

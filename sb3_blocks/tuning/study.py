@@ -317,7 +317,9 @@ def open_storage(storage: Optional[str], folder: Path) -> Any:
     assert storage is not None
     interval = heartbeat_interval()
     try:
-        for attempt in range(RDB_ATTEMPTS):
+        attempt = 0
+        while True:
+            attempt += 1
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
@@ -331,10 +333,9 @@ def open_storage(storage: Optional[str], folder: Path) -> Any:
             except Exception as error:
                 # Workers that start together on an empty database race to create Optuna's
                 # tables (PostgreSQL: a unique violation in pg_type); the tables are there after.
-                if attempt + 1 == RDB_ATTEMPTS or type(error).__name__ not in ("IntegrityError", "ProgrammingError"):
+                if attempt == RDB_ATTEMPTS or type(error).__name__ not in ("IntegrityError", "ProgrammingError"):
                     raise
-                time.sleep(0.5 * (attempt + 1) + random.random())
-        raise AssertionError("unreachable: the last attempt returns or raises")
+                time.sleep(0.5 * attempt + random.random())
     except Exception as error:
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise ConfigError(

@@ -76,7 +76,7 @@ def test_table1_suite_writes_table_csv_json_and_videos(graph_model_path, tmp_pat
     table = (out / "results.md").read_text()
     for label, _, _, _ in TABLE1:
         assert label in table
-    assert "| seed 000 | 1.00 | 0.00 | 0.91 (+- 0.03)" in table
+    assert "| Azize 2021 | 1.00 | 0.00 | 0.91 (+- 0.03)" in table
     rows = json.loads((out / "results.json").read_text())["results"]
     assert [r["episodes"] for r in rows] == [1] * len(TABLE1)
     assert {r["mean_length"] for r in rows} == {20}
@@ -104,7 +104,7 @@ def test_generalisation_suite_writes_the_curve_table_and_png(graph_model_path, t
     assert "| stack | N = 1 | N = 2 | N = 3 | N = 4 | N = 5 | N = 6 |" in table
     assert "| False | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
     assert "| True | " + " | ".join(["1.00 (+- 0.00)"] * 6) + " |" in table
-    assert "seed 000" not in table  # no published figures for this suite, so no empty row for them
+    assert "Azize 2021" not in table  # no published figures for this suite, so no empty row for them
     image = imageio.imread(out / "generalisation.png")
     assert image.shape[0] > 200 and image.std() > 10
     # Two models' folders in one figure, one labelled and one named by its folder.
