@@ -3,7 +3,8 @@ graph network (:mod:`sb3_blocks.models.registry`) -> one pooled vector, for any 
 
 from __future__ import annotations
 
-from typing import Any, Dict, Type, Union
+import inspect
+from typing import Any, Dict, Mapping, Tuple, Type, Union
 
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -12,6 +13,7 @@ from torch import Tensor, nn
 from sb3_blocks.models.graph import NODE_DIM, BlockGraph
 from sb3_blocks.models.layers import check_choice, check_positive
 from sb3_blocks.models.registry import NETWORKS, make_graph_network
+from sb3_blocks.models.relational import network_kwargs
 
 
 class GraphFeaturesExtractor(BaseFeaturesExtractor):
@@ -107,6 +109,28 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
             negative_slope=negative_slope,
             residual=residual,
         )
+
+    @classmethod
+    def keywords_for(cls, network: str, kwargs: Mapping[str, Any]) -> Tuple[Dict[str, Any], Dict[str, Any]]:
+        """Split extractor keyword arguments for a switch of the core to ``network``.
+
+        :param network: one of :data:`~sb3_blocks.models.registry.NETWORKS`
+        :param kwargs: ``features_extractor_kwargs`` written for any core
+        :return: ``(kept, dropped)``: the arguments ``network`` takes, with ``network`` set,
+            and those it does not (e.g. GATv2's ``heads`` for ``"deepset"``)
+        :raises ValueError: for an unknown ``network``
+        """
+        check_choice("network", network, NETWORKS)
+        signature = inspect.signature(cls.__init__).parameters
+        own = {name for name, p in signature.items() if p.kind is p.POSITIONAL_OR_KEYWORD} - {
+            "self",
+            "observation_space",
+        }
+        accepted = set(network_kwargs(network)) | (own - set(network_kwargs("gatv2")))
+        dropped = {key: value for key, value in kwargs.items() if key not in accepted}
+        kept = {key: value for key, value in kwargs.items() if key not in dropped}
+        kept["network"] = network
+        return kept, dropped
 
     def forward(self, observations: Dict[str, Tensor]) -> Tensor:  # type: ignore[override]
         nodes, mask = self.graph(observations)

@@ -211,7 +211,7 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
     """
     if network is None:
         return dict(hyperparams)
-    from sb3_blocks.models import NETWORKS, GraphFeaturesExtractor, GraphSACPolicy, network_kwargs
+    from sb3_blocks.models import NETWORKS, GraphFeaturesExtractor, GraphSACPolicy
     from sb3_blocks.models.policies import GraphPolicyOptions
 
     if network not in NETWORKS:
@@ -228,14 +228,11 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
             "policy_kwargs features_extractor_class=GraphFeaturesExtractor (the entry has "
             f"policy {named!r})"
         )
-    extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
     # Settings of the entry's core that the new one does not take (e.g. GATv2's heads for
     # DeepSet) are dropped, with a warning that names them.
-    # The extractor's own keywords (network, normalize_input, ...): its signature less GATv2's.
-    signature = inspect.signature(GraphFeaturesExtractor.__init__).parameters
-    own = {name for name, p in signature.items() if p.kind is p.POSITIONAL_OR_KEYWORD} - {"self", "observation_space"}
-    accepted = set(network_kwargs(network)) | (own - set(network_kwargs("gatv2")))
-    dropped = {key: value for key, value in extractor_kwargs.items() if key not in accepted}
+    extractor_kwargs, dropped = GraphFeaturesExtractor.keywords_for(
+        network, dict(policy_kwargs.get("features_extractor_kwargs") or {})
+    )
     if dropped:
         warnings.warn(
             f"network {network!r} does not take "
@@ -243,8 +240,6 @@ def with_network(hyperparams: Mapping[str, Any], network: Optional[str]) -> Dict
             + " (features_extractor_kwargs of the config entry): dropped",
             stacklevel=2,
         )
-    extractor_kwargs = {key: value for key, value in extractor_kwargs.items() if key not in dropped}
-    extractor_kwargs["network"] = network
     out["policy_kwargs"] = {**policy_kwargs, "features_extractor_kwargs": extractor_kwargs}
     return out
 

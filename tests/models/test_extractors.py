@@ -276,3 +276,14 @@ def test_gated_residual_starts_as_the_plain_network_and_learns_its_gates():
     assert torch.equal(gated.residual_gate, torch.zeros(3, 2))
     with pytest.raises(ValueError, match="residual must be False, True or 'gated', got 'yes'"):
         DenseGraphNetwork(28, residual="yes")
+
+
+def test_keywords_for_a_switch_of_core_keep_what_the_core_takes_and_name_the_rest():
+    kwargs = dict(heads=4, embed_dim=32, normalize_input=True, residual=True)
+    kept, dropped = GraphFeaturesExtractor.keywords_for("deepset", kwargs)
+    assert kept == dict(embed_dim=32, normalize_input=True, network="deepset")
+    assert dropped == dict(heads=4, residual=True)
+    kept, dropped = GraphFeaturesExtractor.keywords_for("gatv2", kwargs)
+    assert kept == dict(kwargs, network="gatv2") and dropped == {}
+    with pytest.raises(ValueError, match="unknown network 'gcn'"):
+        GraphFeaturesExtractor.keywords_for("gcn", kwargs)
