@@ -94,3 +94,11 @@ def _assert_every_parameter_gets_a_gradient(policy: GraphSACPolicy, obs) -> None
     (0.1 * log_prob.reshape(-1, 1) - q_pi).mean().backward()
     for name, param in policy.actor.named_parameters():
         assert param.grad is not None and param.grad.abs().sum() > 0, f"actor parameter {name} got no gradient"
+
+
+def random_mask(batch: int, n: int, seed: int = 0) -> torch.Tensor:
+    """A ``(batch, n)`` bool mask of real nodes, at least the first one real in every sample."""
+    generator = torch.Generator().manual_seed(seed)
+    mask = torch.rand(batch, n, generator=generator) > 0.4
+    mask[:, 0] = True  # at least one real block per sample
+    return mask
