@@ -29,18 +29,11 @@ from sb3_blocks.train import main as train_main  # noqa: E402
 from sb3_blocks.training.config import evaluate_string, resolve  # noqa: E402
 from sb3_blocks.training.trainer import start  # noqa: E402
 from sb3_blocks.tune import main  # noqa: E402
-from sb3_blocks.tuning import study as study_module  # noqa: E402
-from sb3_blocks.tuning.study import (  # noqa: E402
-    HEARTBEAT_ENV,
-    Base,
-    Objective,
-    TuneArgs,
-    best_entry,
-    divergence_error,
-    divergence_reason,
-    split_trials,
-    to_expression,
-)
+from sb3_blocks.tuning.config import Base, TuneArgs, make_pruner, study_attributes  # noqa: E402
+from sb3_blocks.tuning.export import best_entry, to_expression  # noqa: E402
+from sb3_blocks.tuning.objective import Objective, divergence_error, divergence_reason  # noqa: E402
+from sb3_blocks.tuning.storage import HEARTBEAT_ENV, open_storage  # noqa: E402
+from sb3_blocks.tuning.workers import count_trials, split_trials, wait_for_running_trials  # noqa: E402
 from tests.tuning import ENV1, study_folder, tune_argv, write_files  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -275,7 +268,7 @@ def test_best_entry_of_a_python_config_is_plain_yaml_that_resolves_the_same(tmp_
 
 def test_the_median_pruner_spares_the_first_third_of_the_evaluations():
     args = TuneArgs(env=ENV1, n_evaluations=6, n_startup_trials=1)
-    study = optuna.create_study(direction="maximize", pruner=study_module.make_pruner(args))
+    study = optuna.create_study(direction="maximize", pruner=make_pruner(args))
     good = study.ask()
     for step in range(1, 7):
         good.report(1.0, step)
@@ -372,7 +365,7 @@ def test_independent_tune_processes_share_one_journal_file(tmp_path):
 def test_a_stale_trial_is_failed_queued_again_and_counted_once(tmp_path, monkeypatch):
     # a database storage without a server: SQLite, heartbeats every second, stale after 3 s
     monkeypatch.setenv(HEARTBEAT_ENV, "1")
-    storage = study_module.open_storage(f"sqlite:///{tmp_path / 'study.db'}", tmp_path)
+    storage = open_storage(f"sqlite:///{tmp_path / 'study.db'}", tmp_path)
     study = optuna.create_study(storage=storage, direction="maximize")
     finished = study.ask()
     finished.suggest_int("x", 0, 9)
@@ -380,17 +373,17 @@ def test_a_stale_trial_is_failed_queued_again_and_counted_once(tmp_path, monkeyp
     dead = study.ask()
     x = dead.suggest_int("x", 0, 9)
     storage.record_heartbeat(dead._trial_id)  # its worker beat once, then died
-    assert study_module.count_trials(study) == 2
+    assert count_trials(study) == 2
     lines, start = [], time.monotonic()
-    study_module.wait_for_running_trials(study, 0.2, lines.append)
+    wait_for_running_trials(study, 0.2, lines.append)
     assert time.monotonic() - start >= 2 and lines == ["waiting for trial(s) 1 of other workers to end"]
     assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "WAITING"]
     assert study.trials[2].params == {"x": x} and study.trials[2].system_attrs["failed_trial"] == 1
-    assert study_module.count_trials(study) == 1  # the failed trial counts as its rerun, not yet run
+    assert count_trials(study) == 1  # the failed trial counts as its rerun, not yet run
     rerun = study.ask()
     assert rerun.number == 2 and rerun.suggest_int("x", 0, 9) == x
     study.tell(rerun, 0.5)
-    assert study_module.count_trials(study) == 2
+    assert count_trials(study) == 2
 
 
 def test_a_bad_heartbeat_variable_gives_one_error_line(tmp_path, capsys, monkeypatch):
@@ -569,7 +562,7 @@ def test_a_killed_workers_trial_fails_and_is_rerun_so_the_study_completes_its_bu
     assert rerun.state.name == "COMPLETE" and rerun.number > killed.number and rerun.params == killed.params
     assert rerun.user_attrs["run_dir"].startswith(str(machines[0] / "logs") + os.sep)
     assert (Path(rerun.user_attrs["run_dir"]) / "model.zip").is_file()
-    assert study_module.count_trials(load(machines[0], storage=postgres_url)) == 3
+    assert count_trials(load(machines[0], storage=postgres_url)) == 3
     # the exports name the trial each rerun stands for
     export_only = ["--n-trials", "0", "--verbose", "0", "--study-name", name, "--storage", postgres_url]
     assert main(tune_argv(machines[0], *export_only, n_timesteps=300)) == 0
@@ -624,7 +617,7 @@ def test_network_flag_tunes_that_core_and_a_resumed_study_keeps_it(tmp_path, cap
         UserWarning, match=r"network 'deepset' does not take heads=2, negative_slope=0.1, backend='dense'"
     ):
         base = Base.load(args)
-    assert study_module.study_attributes(args, base)["network"] == "deepset"
+    assert study_attributes(args, base)["network"] == "deepset"
     # DeepSet has no heads: only what it takes is sampled, and a trial builds it with the
     # base entry's other extractor settings.
     params = {"embed_dim": 16, "n_rounds": 1, "batch_size": 16}
