@@ -86,6 +86,32 @@ def register_envs() -> int:
     return count
 
 
+def check_env_id(env_id: str) -> None:
+    """Accept a registered Gymnasium id or any id of our grammar (registered or not).
+
+    :param env_id: the id to check
+    :raises ValueError: naming the id and what is wrong with it
+    """
+    if env_id in gym.registry:
+        return
+    try:
+        parse_env_id(env_id)
+    except ValueError as error:
+        raise ValueError(f"unknown env id {env_id!r}: {error}") from error
+
+
+def build_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """One env: ours through :func:`make_env` (any id of the grammar), any other registered
+    id through ``gymnasium.make``.
+
+    :param env_id: the env id
+    :param kwargs: constructor arguments (e.g. ``render_mode``)
+    """
+    if env_id.split(":")[-1].startswith("FetchBlockConstruction"):
+        return make_env(env_id, **kwargs)
+    return gym.make(env_id, **kwargs)
+
+
 def make_env(env_id: str, **kwargs: Any) -> gym.Env:
     """``gymnasium.make`` for any id of the grammar, registered or not.
 

@@ -23,7 +23,6 @@ import warnings
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Type
 
-import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -33,7 +32,7 @@ from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_blocks.envs import make_env, parse_env_id
+from sb3_blocks.envs.registration import build_env, check_env_id
 from sb3_blocks.resources import ResourceError, config_file, hyperparams_dir, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import (
@@ -126,23 +125,6 @@ class TrainArgs:
     start_stage: int = 0
     save_video: bool = False
     verbose: int = 1
-
-
-def check_env_id(env_id: str) -> None:
-    """Accept registered Gymnasium ids and every id of our grammar; else a clear error."""
-    if env_id in gym.registry:
-        return
-    try:
-        parse_env_id(env_id)
-    except ValueError as error:
-        raise ConfigError(f"unknown env id {env_id!r}: {error}") from error
-
-
-def build_env(env_id: str, **kwargs: Any) -> gym.Env:
-    """One env (ours through :func:`make_env`, any other registered id through gym.make)."""
-    if env_id.split(":")[-1].startswith("FetchBlockConstruction"):
-        return make_env(env_id, **kwargs)
-    return gym.make(env_id, **kwargs)
 
 
 def next_run_dir(log_folder: str, algo: str, name: str) -> Path:
@@ -504,7 +486,10 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
     if args.env and args.curriculum:
         raise ConfigError("give either --env or --curriculum, not both")
     if args.env:
-        check_env_id(args.env)
+        try:
+            check_env_id(args.env)
+        except ValueError as error:
+            raise ConfigError(str(error)) from error
         curriculum = Curriculum.single(args.env, env_kwargs, eval_env_kwargs)
     else:
         curriculum = Curriculum.from_file(config_file(args.curriculum, DEFAULT_CURRICULUM))

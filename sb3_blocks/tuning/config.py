@@ -126,9 +126,9 @@ class Base:
         :raises ConfigError: for an unknown algorithm, env or key, a missing file, or budgets
             that do not fit
         """
+        from sb3_blocks.envs.registration import check_env_id
         from sb3_blocks.resources import config_file
         from sb3_blocks.training.curriculum import Curriculum
-        from sb3_blocks.training.trainer import check_env_id
 
         algos = algorithms()
         if args.algo not in algos:
@@ -136,7 +136,10 @@ class Base:
         if bool(args.env) == bool(args.curriculum):
             raise ConfigError("give exactly one of --env and --curriculum")
         if args.env:
-            check_env_id(args.env)
+            try:
+                check_env_id(args.env)
+            except ValueError as error:
+                raise ConfigError(str(error)) from error
             target, name = args.env, args.env
         else:
             assert args.curriculum is not None
