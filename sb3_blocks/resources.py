@@ -166,8 +166,7 @@ def load_pretrained(name: str, device: str = "cpu") -> Any:
     """
     import yaml
 
-    from sb3_blocks.training.checkpoint import load_networks
-    from sb3_blocks.training.config import algorithms
+    from sb3_blocks.models.algorithms import algorithms, load_networks
 
     path = pretrained_path(name)
     algo = "sac"

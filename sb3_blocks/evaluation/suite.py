@@ -36,8 +36,7 @@ from sb3_blocks.envs import EnvId, format_env_id, make_env, parse_env_id
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.rewards import split_goal
 from sb3_blocks.envs.scene import TABLE_HALF_SIZE, TABLE_POS
-from sb3_blocks.training.checkpoint import load_networks
-from sb3_blocks.training.config import algorithms
+from sb3_blocks.models.algorithms import algorithms, load_networks
 
 #: z of the table top.
 TABLE_TOP = TABLE_POS[2] + TABLE_HALF_SIZE[2]

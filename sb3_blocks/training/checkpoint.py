@@ -15,7 +15,8 @@ removed by the next save).  :func:`latest_checkpoint` returns the newest folder 
 match its manifest.
 
 Security: ``model.zip`` and ``replay_buffer.pkl`` are pickles, and loading them (``--resume``,
-:func:`load_networks`) runs the code they hold: resume only from checkpoints you trust.  The
+:func:`~sb3_blocks.models.algorithms.load_networks`) runs the code they hold: resume only
+from checkpoints you trust.  The
 manifest's SHA-256 hashes, which :func:`latest_checkpoint` checks before ``--resume`` uses a
 checkpoint (a checkpoint that does not match is skipped for the next older one), detect a
 truncated or damaged file: integrity, not authenticity, since whoever can change the files
@@ -30,9 +31,8 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Type
+from typing import Any, Dict, List, Optional
 
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 MODEL_FILE = "model.zip"
@@ -194,29 +194,3 @@ def read_state(path: Path) -> Dict[str, Any]:
     """The run state stored in checkpoint ``path``."""
     with open(Path(path) / STATE_FILE) as file:
         return json.load(file)
-
-
-#: ``custom_objects`` for ``load``: the saved model's networks without its replay buffer
-#: (a one-slot buffer of SB3's default class instead; HER's would need an env, and the
-#: caller's env may have another number of blocks).
-WITHOUT_BUFFER: Dict[str, Any] = {
-    "replay_buffer_class": None,
-    "replay_buffer_kwargs": {},
-    "buffer_size": 1,
-    "learning_starts": 0,
-}
-
-
-def load_networks(algo_class: Type[BaseAlgorithm], path: Path, device: str = "cpu") -> BaseAlgorithm:
-    """``algo_class.load(path)`` without an env and without allocating its replay buffer:
-    policy, optimizers and alpha, for evaluation or to start another run from.
-
-    Security: a model zip is a pickle, and loading it runs the code it holds; load only
-    files you trust.  Nothing here checks where the file came from.
-
-    :param algo_class: the algorithm the zip was saved by (e.g. ``SAC``)
-    :param path: the model zip
-    :param device: torch device to load onto
-    :return: the loaded algorithm, with a one-slot replay buffer of SB3's default class
-    """
-    return algo_class.load(path, device=device, custom_objects=WITHOUT_BUFFER)

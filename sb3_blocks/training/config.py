@@ -35,7 +35,6 @@ import warnings
 from typing import Any, Dict, Iterable, Mapping, Optional, Type
 
 import yaml
-from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.her import HerReplayBuffer
 
@@ -45,22 +44,6 @@ META_KEYS = ("n_timesteps", "policy", "n_envs", "env_kwargs", "eval_env_kwargs")
 
 class ConfigError(ValueError):
     """A configuration that cannot be used; the message says what to fix."""
-
-
-def algorithms() -> Dict[str, Type[BaseAlgorithm]]:
-    """Algorithms the CLI knows by name (``tqc`` where sb3-contrib is installed); ``sac`` is
-    :class:`~sb3_blocks.models.GraphSAC`, SB3's SAC with the leaner gradient step."""
-    from sb3_blocks.models import GraphSAC
-
-    # GraphSAC is SAC with the leaner gradient step (the same updates; sb3_blocks.models.sac).
-    algos: Dict[str, Type[BaseAlgorithm]] = {"sac": GraphSAC, "td3": TD3}
-    try:
-        from sb3_contrib import TQC
-
-        algos["tqc"] = TQC
-    except ImportError:  # pragma: no cover - sb3-contrib is optional
-        pass
-    return algos
 
 
 def _namespace() -> Dict[str, Any]:

@@ -32,6 +32,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_blocks.envs import parse_env_id
+from sb3_blocks.evaluation.media import write_video
+from sb3_blocks.evaluation.suite import run_episodes
 from sb3_blocks.training.config import ConfigError
 
 CURRICULUM_KEYS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "env_kwargs", "stages")
@@ -209,19 +211,12 @@ class CurriculumCallback(BaseCallback):
 
 
 def record_video(model: Any, make_env: Callable[[], Any], path: str, seed: int = 0, max_steps: int = 1000) -> str:
-    """Run one deterministic episode on ``make_env()`` (an ``rgb_array`` env) into an mp4."""
-    import imageio.v2 as imageio
-
+    """Run one deterministic episode on ``make_env()`` (an ``rgb_array`` env) into an mp4, with
+    the evaluation's episode runner and video writer."""
     env = make_env()
-    obs, _ = env.reset(seed=seed)
-    frames = [env.render()]
-    for _ in range(max_steps):
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, _ = env.step(action)
-        frames.append(env.render())
-        if terminated or truncated:
-            break
-    env.close()
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    imageio.mimwrite(path, frames, fps=env.metadata.get("render_fps", 25))
-    return path
+    frames: List[Any] = []
+    try:
+        run_episodes(model, env, 1, seed, frames=frames, max_steps=max_steps)
+    finally:
+        env.close()
+    return write_video(frames, path, fps=env.metadata.get("render_fps", 25))

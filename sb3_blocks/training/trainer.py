@@ -33,11 +33,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_blocks.envs.registration import build_env, check_env_id
+from sb3_blocks.models.algorithms import algorithms, load_networks
 from sb3_blocks.resources import ResourceError, config_file, hyperparams_dir, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import (
     ConfigError,
-    algorithms,
     check_keys,
     load_file,
     network_of,
@@ -541,7 +541,7 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     :raises ConfigError: when the zip cannot be loaded or does not fit ``model``'s policy
     """
     try:
-        source = ckpt.load_networks(algo_class, path, device)
+        source = load_networks(algo_class, path, device)
     except Exception as error:
         first = str(error).splitlines()[0] if str(error) else ""
         raise ConfigError(

@@ -8,9 +8,9 @@ import warnings
 from pathlib import Path
 from typing import Any, Callable, Dict, Optional
 
+from sb3_blocks.models.algorithms import algorithms
 from sb3_blocks.training.config import (
     ConfigError,
-    algorithms,
     load_file,
     network_of,
     resolve,

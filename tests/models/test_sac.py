@@ -112,7 +112,8 @@ def test_fast_train_false_runs_sb3s_step(monkeypatch):
 
 
 def test_the_cli_trains_with_graph_sac():
-    from sb3_blocks.training.config import algorithms, valid_keys
+    from sb3_blocks.models.algorithms import algorithms
+    from sb3_blocks.training.config import valid_keys
 
     assert algorithms()["sac"] is GraphSAC
     # GraphSAC takes SAC's arguments: the config checker sees the same keys.

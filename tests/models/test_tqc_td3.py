@@ -23,8 +23,8 @@ from sb3_blocks.models import (
     GraphTD3Policy,
     normal_action_noise,
 )
+from sb3_blocks.models.algorithms import load_networks
 from sb3_blocks.train import main
-from sb3_blocks.training.checkpoint import load_networks
 from sb3_blocks.training.config import load_file, resolve, resolve_policy, select_entry
 from tests.models.helpers import TINY, _her_model, _observations, _permute_blocks
 from tests.training.helpers import ENV1

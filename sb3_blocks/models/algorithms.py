@@ -1,0 +1,57 @@
+"""The algorithms by name, and loading a saved model's networks without its replay buffer.
+
+Shared by the CLIs (``--algo``), the evaluation (a zip -> a model), the pretrained models
+and the trainer (``-i``, ``--resume``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Dict, Type, Union
+
+from stable_baselines3 import TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_blocks.models.sac import GraphSAC
+
+#: ``custom_objects`` for ``load``: the saved model's networks without its replay buffer
+#: (a one-slot buffer of SB3's default class instead; HER's would need an env, and the
+#: caller's env may have another number of blocks).
+WITHOUT_BUFFER: Dict[str, Any] = {
+    "replay_buffer_class": None,
+    "replay_buffer_kwargs": {},
+    "buffer_size": 1,
+    "learning_starts": 0,
+}
+
+
+def algorithms() -> Dict[str, Type[BaseAlgorithm]]:
+    """Algorithms known by name (``tqc`` where sb3-contrib is installed); ``sac`` is
+    :class:`~sb3_blocks.models.GraphSAC`, SB3's SAC with the leaner gradient step (the same
+    updates; :mod:`sb3_blocks.models.sac`)."""
+    algos: Dict[str, Type[BaseAlgorithm]] = {"sac": GraphSAC, "td3": TD3}
+    try:
+        from sb3_contrib import TQC
+
+        algos["tqc"] = TQC
+    except ImportError:  # pragma: no cover - sb3-contrib is optional
+        pass
+    return algos
+
+
+def load_networks(algo_class: Type[BaseAlgorithm], path: Union[str, Path], device: str = "cpu") -> BaseAlgorithm:
+    """``algo_class.load(path)`` without an env and without allocating its replay buffer:
+    policy, optimizers and alpha, for evaluation or to start another run from.
+
+    Security: a model zip is a pickle, and loading it runs the code it holds; load only
+    files you trust.  Nothing here checks where the file came from.
+
+    :param algo_class: the algorithm the zip was saved by (e.g. ``SAC``)
+    :param path: the model zip
+    :param device: torch device to load onto
+    :return: the loaded algorithm, with a one-slot replay buffer of SB3's default class
+    """
+    return algo_class.load(path, device=device, custom_objects=WITHOUT_BUFFER)
+
+
+__all__ = ["WITHOUT_BUFFER", "algorithms", "load_networks"]
