@@ -244,12 +244,13 @@ def graph_params_for(entry: Mapping[str, Any]) -> Sequence[str]:
 
     :param entry: the resolved configuration entry
     """
-    from sb3_blocks.models import network_kwargs
+    from sb3_blocks.models import GraphFeaturesExtractor
 
     extractor = dict((entry.get("policy_kwargs") or {}).get("features_extractor_kwargs") or {})
     network = extractor.get("network", "gatv2")
-    # normalize_input belongs to the node builder in front of every network.
-    accepted = [n for n in GRAPH_PARAMS if n in network_kwargs(network) or n == "normalize_input"]
+    # The extractor says which keywords the core takes (normalize_input: every core).
+    kept, _ = GraphFeaturesExtractor.keywords_for(network, dict.fromkeys(GRAPH_PARAMS))
+    accepted = [n for n in GRAPH_PARAMS if n in kept]
     if network == "graph_network" and extractor.get("readout", "global") == "global":
         accepted = [n for n in accepted if n != "pooling"]
     return accepted
