@@ -89,7 +89,7 @@ def test_an_unknown_name_is_a_one_line_error_listing_the_names(tmp_path, capsys)
         sb3_blocks.load_pretrained("nope")
     assert train_main(["-f", str(tmp_path), "--env", FIRST_STAGE_ENV, "-i", "nope", "-n", "10"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "available: first_stage, in_gripper_carry" in err
+    assert err.count("\n") == 1 and "available: " + ", ".join(sb3_blocks.pretrained_models()) in err
     assert not (tmp_path / "sac").exists()
     args = ["--model", "nope", "--env", FIRST_STAGE_ENV, "--output", str(tmp_path / "ev")]
     assert evaluate_main(args) == 2

@@ -235,7 +235,7 @@ def test_residual_extractor_is_permutation_invariant_and_equals_the_pyg_backend(
     pyg = GraphFeaturesExtractor(env.observation_space, embed_dim=16, residual=True, backend="pyg")
     assert dense.gnn.residual and pyg.gnn.residual
     with torch.no_grad():  # the same weights in both backends (layouts as in tests/models/test_graph.py)
-        from tests.models.test_graph import _copy_dense_into_pyg
+        from tests.models.test_gatv2 import _copy_dense_into_pyg
 
         _copy_dense_into_pyg(dense.gnn, pyg.gnn)
     out = dense(obs)

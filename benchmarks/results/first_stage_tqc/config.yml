@@ -1,0 +1,49 @@
+algo: tqc
+env: null
+curriculum:
+  stages:
+  - env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    name: 1 block, stack False
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+    eval_env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs: {}
+  threshold: 0.9
+  eval_episodes: 100
+  eval_freq: 10000
+  keep_replay_buffer: true
+conf_file: /work/main/hyperparams/tqc.yml
+hyperparams:
+  n_timesteps: 300000.0
+  policy: GraphPolicy
+  learning_rate: 0.001
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.95
+  tau: 0.05
+  learning_starts: 1000
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: auto
+  target_entropy: auto
+  top_quantiles_to_drop_per_net: 2
+  replay_buffer_class: HerReplayBuffer
+  replay_buffer_kwargs: dict(n_sampled_goal=4, goal_selection_strategy='future')
+  policy_kwargs: dict(net_arch=[64, 64, 64], n_quantiles=25, n_critics=2, optimizer_kwargs=dict(fused=True),
+    features_extractor_kwargs=dict(normalize_input=True))
+  env_kwargs:
+    p_start_in_gripper: 0.3
+    p_start_near_block: 0.4
+n_timesteps: 300000
+n_envs: 1
+seed: 0
+device: auto
+env_kwargs:
+  p_start_in_gripper: 0.3
+  p_start_near_block: 0.4
+eval_env_kwargs: {}
+save_freq: 10000
+keep_checkpoints: 2
+trained_agent: null
+start_stage: 0
