@@ -154,6 +154,16 @@ def check_keys(hyperparams: Mapping[str, Any], algo_class: Type[BaseAlgorithm]) 
             )
 
 
+def require_env_id(env_id: str) -> None:
+    """:func:`sb3_blocks.envs.registration.check_env_id`, its error as a :class:`ConfigError`."""
+    from sb3_blocks.envs.registration import check_env_id
+
+    try:
+        check_env_id(env_id)
+    except ValueError as error:
+        raise ConfigError(str(error)) from error
+
+
 def parse_overrides(items: Optional[Iterable[str]], what: str = "hyperparameter") -> Dict[str, Any]:
     """``["lr:3e-4", "policy_kwargs:dict(net_arch=[16])"]`` -> ``{"lr": 0.0003, ...}``."""
     out: Dict[str, Any] = {}

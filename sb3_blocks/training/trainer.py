@@ -32,7 +32,7 @@ from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_blocks.envs.registration import build_env, check_env_id
+from sb3_blocks.envs.registration import build_env
 from sb3_blocks.models.algorithms import algorithms, load_networks
 from sb3_blocks.resources import ResourceError, config_file, hyperparams_dir, model_argument
 from sb3_blocks.training import checkpoint as ckpt
@@ -42,6 +42,7 @@ from sb3_blocks.training.config import (
     load_file,
     network_of,
     plain,
+    require_env_id,
     resolve,
     select_entry,
     with_network,
@@ -486,10 +487,7 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
     if args.env and args.curriculum:
         raise ConfigError("give either --env or --curriculum, not both")
     if args.env:
-        try:
-            check_env_id(args.env)
-        except ValueError as error:
-            raise ConfigError(str(error)) from error
+        require_env_id(args.env)
         curriculum = Curriculum.single(args.env, env_kwargs, eval_env_kwargs)
     else:
         curriculum = Curriculum.from_file(config_file(args.curriculum, DEFAULT_CURRICULUM))

@@ -13,6 +13,7 @@ from sb3_blocks.training.config import (
     ConfigError,
     load_file,
     network_of,
+    require_env_id,
     resolve,
     select_entry,
     with_network,
@@ -126,7 +127,6 @@ class Base:
         :raises ConfigError: for an unknown algorithm, env or key, a missing file, or budgets
             that do not fit
         """
-        from sb3_blocks.envs.registration import check_env_id
         from sb3_blocks.resources import config_file
         from sb3_blocks.training.curriculum import Curriculum
 
@@ -136,10 +136,7 @@ class Base:
         if bool(args.env) == bool(args.curriculum):
             raise ConfigError("give exactly one of --env and --curriculum")
         if args.env:
-            try:
-                check_env_id(args.env)
-            except ValueError as error:
-                raise ConfigError(str(error)) from error
+            require_env_id(args.env)
             target, name = args.env, args.env
         else:
             assert args.curriculum is not None
