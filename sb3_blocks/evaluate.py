@@ -116,6 +116,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         def running() -> str:
             index = int(current["index"])
             elapsed = format_duration(time.monotonic() - current["started"])
+            if index > len(envs):  # every env is done; the heartbeat may beat once more
+                return f"[{len(envs)}/{len(envs)}] writing the results ({elapsed})"
             return f"[{index}/{len(envs)}] {envs[index - 1][0]}: running for {elapsed}"
 
         def finished(row: Dict[str, Any]) -> None:

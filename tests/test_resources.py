@@ -140,6 +140,7 @@ def test_train_starts_from_a_pretrained_name(tmp_path):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")  # the heartbeat thread
 def test_evaluate_takes_a_pretrained_name_and_reports_each_env(tmp_path, capsys):
     out = tmp_path / "ev"
     env2 = FIRST_STAGE_ENV.replace("1Blocks", "2Blocks")

@@ -75,7 +75,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     (see :mod:`sb3_blocks.envs.rewards`): ``Sparse``: -1 while any block is misplaced;
     ``Incremental``: minus the number of misplaced blocks; with every block placed both give
     +1 when the gripper is more than ``2 eps`` from every goal ("gripper away", Azize 2021,
-    section 6.3) and 0 otherwise.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
+    section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  ``Block1Only``: -1 while
+    block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
     **Starting State**
@@ -119,6 +120,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         table (offsets uniform in +-2 cm in x and y, 0..10 cm in height; when no block
         starts in the gripper)
     :param distance_threshold: ``eps``, metres
+    :param gripper_away: ``Sparse`` and ``Incremental`` pay +1 when every block is placed and
+        the gripper is away (True, the original); False: 0 once every block is placed
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
@@ -127,7 +130,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
 
     * v1: this implementation; same ids, layout and rewards as the original v1, with its
       bugs fixed (pickling keeps every argument, seeded RNG only, tower heights counted
-      once, time limit as truncation, block velocities zeroed at reset).
+      once, time limit as truncation, block velocities zeroed at reset).  Later options
+      (``p_start_*``, ``gripper_away``) default to the original behaviour.
     """
 
     def __init__(
@@ -148,6 +152,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         width: Optional[int] = None,
         height: Optional[int] = None,
         camera_config: Optional[Dict[str, Any]] = None,
+        gripper_away: bool = True,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -167,6 +172,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             width,
             height,
             camera_config,
+            gripper_away,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -176,8 +182,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         ):
             if value not in valid:
                 raise ValueError(f"unknown {name} {value!r}; valid values: {', '.join(valid)}")
-        if not isinstance(stack_only, (bool, np.bool_)):
-            raise ValueError(f"stack_only must be True or False, got {stack_only!r}")
+        for flag, setting in (("stack_only", stack_only), ("gripper_away", gripper_away)):
+            if not isinstance(setting, (bool, np.bool_)):
+                raise ValueError(f"{flag} must be True or False, got {setting!r}")
         if max_blocks is not None:
             check_n_blocks(max_blocks, "max_blocks")
             if max_blocks < high:
@@ -200,6 +207,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_in_gripper = _probability("p_start_in_gripper", p_start_in_gripper)
         self.p_start_near_block = _probability("p_start_near_block", p_start_near_block)
         self.distance_threshold = float(distance_threshold)
+        self.gripper_away = bool(gripper_away)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -265,7 +273,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     def _reward_and_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[Any, Any]:
         """The one reward hook: rewards and successes of goals ``(..., 3M + 3)``.  Step,
         :meth:`compute_reward` and :meth:`_is_success` all go through it."""
-        return rewards.reward_and_success(achieved_goal, desired_goal, self.reward_type, self.distance_threshold)
+        return rewards.reward_and_success(
+            achieved_goal, desired_goal, self.reward_type, self.distance_threshold, self.gripper_away
+        )
 
     def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:
         return self._reward_and_success(achieved_goal, desired_goal)[1]

@@ -17,6 +17,10 @@ gripper is more than ``2 eps`` from every real block goal:
 * ``Sparse``: ``-1`` if any ``d_i > eps``, else ``+1`` if ``far`` else ``0``.
 * ``Incremental``: ``-(number of blocks with d_i > eps)``; when that is 0, ``+1`` if ``far``
   else ``0``.  Values in ``{-N, ..., 0, +1}``.
+* With ``gripper_away=False`` the ``+1`` of ``Sparse`` and ``Incremental`` is never paid
+  (every block placed gives ``0``, wherever the gripper is).  Under HER's relabelled goals
+  (mostly "the blocks stay where they are") the ``+1`` rewards keeping the gripper away
+  from every block, which a policy learning to reach a block has to unlearn.
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
 * ``Dense``: ``-sum_i d_i`` over real blocks (batch-safe, unlike the original).
 """
@@ -44,7 +48,11 @@ def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def _evaluate(
-    achieved_goal: np.ndarray, desired_goal: np.ndarray, reward_type: str, distance_threshold: float
+    achieved_goal: np.ndarray,
+    desired_goal: np.ndarray,
+    reward_type: str,
+    distance_threshold: float,
+    gripper_away: bool = True,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Rewards and successes, computed from one pass over the distances."""
     achieved, gripper = split_goal(achieved_goal)
@@ -64,6 +72,10 @@ def _evaluate(
         return -misplaced[..., 0].astype(np.float64), success
     if reward_type not in ("Sparse", "Incremental"):
         raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
+    if not gripper_away:
+        if reward_type == "Sparse":
+            return np.where(success, 0.0, -1.0), success
+        return -np.sum(misplaced, axis=-1).astype(np.float64), success
     to_gripper = desired - gripper[..., None, :]
     near = np.einsum("...i,...i->...", to_gripper, to_gripper) <= (2.0 * distance_threshold) ** 2
     far = ~np.any(near & real, axis=-1)
@@ -85,9 +97,17 @@ def compute_reward(
     desired_goal: np.ndarray,
     reward_type: str,
     distance_threshold: float = DISTANCE_THRESHOLD,
+    gripper_away: bool = True,
 ) -> np.ndarray:
-    """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal)."""
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold)[0]
+    """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
+
+    :param achieved_goal: ``(..., 3M + 3)``
+    :param desired_goal: ``(..., 3M + 3)``
+    :param reward_type: ``"Sparse"``, ``"Incremental"``, ``"Block1Only"`` or ``"Dense"``
+    :param distance_threshold: ``eps``, metres
+    :param gripper_away: pay ``Sparse``'s and ``Incremental``'s ``+1`` (all placed, gripper away)
+    """
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away)[0]
 
 
 def reward_and_success(
@@ -95,6 +115,7 @@ def reward_and_success(
     desired_goal: np.ndarray,
     reward_type: str,
     distance_threshold: float = DISTANCE_THRESHOLD,
+    gripper_away: bool = True,
 ) -> Tuple[np.ndarray, np.ndarray]:
-    """:func:`compute_reward` and :func:`is_success` together, for one step."""
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold)
+    """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away)

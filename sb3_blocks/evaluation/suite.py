@@ -36,6 +36,7 @@ from sb3_blocks.envs import EnvId, format_env_id, make_env, parse_env_id
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.rewards import split_goal
 from sb3_blocks.envs.scene import TABLE_HALF_SIZE, TABLE_POS
+from sb3_blocks.evaluation.media import write_video
 from sb3_blocks.models.algorithms import algorithms, load_networks
 
 #: z of the table top.
@@ -200,6 +201,25 @@ def run_episodes(
     return episodes
 
 
+def record_video(model: Any, make_env: Callable[[], Any], path: str, seed: int = 0, max_steps: int = 1000) -> str:
+    """Run one deterministic episode of ``model`` on ``make_env()`` into an mp4.
+
+    :param model: an SB3 model (or anything :func:`run_episodes` runs)
+    :param make_env: builds an env with ``render_mode="rgb_array"`` (closed afterwards)
+    :param path: the mp4 to write
+    :param seed: the episode's reset seed
+    :param max_steps: the most steps the episode may take
+    :return: ``path``
+    """
+    env = make_env()
+    frames: List[Any] = []
+    try:
+        run_episodes(model, env, 1, seed, frames=frames, max_steps=max_steps)
+    finally:
+        env.close()
+    return write_video(frames, path, fps=env.metadata.get("render_fps", 25))
+
+
 def summarise(per_seed: Dict[int, List[Episode]]) -> Dict[str, Any]:
     """Success mean / std over seeds, mean return and length, failure counts."""
     rates = [np.mean([e.success for e in eps]) for eps in per_seed.values()]
@@ -272,8 +292,6 @@ def evaluate_suite(
         env.close()
         row = {"label": label, "env": env_id, "env_kwargs": env_kwargs, **summarise(per_seed)}
         if save_video and frames:
-            from sb3_blocks.evaluation.media import write_video
-
             row["video"] = write_video(frames, os.path.join(output, f"{_slug(label)}.mp4"))
         rows.append(row)
         write_results(rows, output, model_path, paper)

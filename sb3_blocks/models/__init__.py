@@ -38,16 +38,20 @@ from sb3_blocks.models.policies import (
 )
 from sb3_blocks.models.pooling import POOLINGS, DensePooling
 from sb3_blocks.models.pyg import PyGGraphNetwork
-from sb3_blocks.models.registry import BACKENDS, NETWORKS, make_graph_network
+from sb3_blocks.models.registry import (
+    BACKENDS,
+    NETWORK_CLASSES,
+    NETWORK_KEYWORDS,
+    NETWORKS,
+    make_graph_network,
+    network_keywords,
+)
 from sb3_blocks.models.relational import (
-    RELATIONAL_NETWORKS,
     DeepSetNetwork,
     GraphNetworkBlock,
     MLPNetwork,
     SelfAttentionBlock,
     SelfAttentionNetwork,
-    make_relational_network,
-    network_kwargs,
 )
 from sb3_blocks.models.sac import GraphSAC
 from sb3_blocks.models.td3 import GraphTD3, GraphTD3Policy, normal_action_noise
@@ -58,7 +62,8 @@ __all__ = [
     "NETWORKS",
     "NODE_DIM",
     "POOLINGS",
-    "RELATIONAL_NETWORKS",
+    "NETWORK_CLASSES",
+    "NETWORK_KEYWORDS",
     "BlockGraph",
     "RunningNormalizer",
     "DeepSetNetwork",
@@ -83,8 +88,7 @@ __all__ = [
     "block_slots",
     "complete_edge_index",
     "make_graph_network",
-    "make_relational_network",
-    "network_kwargs",
+    "network_keywords",
     "set_attention_kernel",
     "use_attention_kernel",
 ]

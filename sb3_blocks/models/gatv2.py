@@ -158,8 +158,6 @@ def gatv2_attention(
         return kernels.GATv2AttentionKernel.apply(
             z, x_l.shape[-1], None, att, None, mask, False, float(negative_slope), MASK_FILL
         )
-    if torch.compiler.is_compiling():
-        return _gatv2_attention_autograd(x_l, x_r, att, mask, float(negative_slope))
     return _GATv2Attention.apply(x_l, x_r, att, mask, float(negative_slope))
 
 
@@ -176,17 +174,6 @@ def gatv2_attention_weights(
     if mask is not None:
         score = score.masked_fill(~mask[None, :, None, :, None], MASK_FILL)
     return torch.softmax(score, dim=3)
-
-
-def _gatv2_attention_autograd(
-    x_l: Tensor, x_r: Tensor, att: Tensor, mask: Optional[Tensor], negative_slope: float
-) -> Tensor:
-    """:func:`gatv2_attention` in plain differentiable ops (what ``torch.compile`` fuses)."""
-    k, batch, n, hc = x_l.shape
-    heads, channels = att.shape[1], att.shape[2]
-    alpha = gatv2_attention_weights(x_l, x_r, att, mask, negative_slope)
-    msg = alpha.unsqueeze(-1) * x_l.reshape(k, batch, 1, n, heads, channels)
-    return msg.sum(dim=3).reshape(k, batch, n, hc)
 
 
 class DenseGATv2Conv(nn.Module):

@@ -41,35 +41,15 @@ from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import Tensor, nn
 
 from sb3_blocks.models.extractors import GraphFeaturesExtractor
-from sb3_blocks.models.gatv2 import DenseGraphNetwork
 from sb3_blocks.models.graph import BlockGraph
 from sb3_blocks.models.layers import EnsembleLinear, xavier_uniform_
-from sb3_blocks.models.pyg import PyGGraphNetwork
-from sb3_blocks.models.registry import make_graph_network
-from sb3_blocks.models.relational import RELATIONAL_NETWORKS
+from sb3_blocks.models.registry import BACKEND_CLASSES, NETWORK_CLASSES, NETWORK_KEYWORDS, make_graph_network
 
-#: Keyword arguments of the graph networks (those of :class:`GraphFeaturesExtractor`).
-GRAPH_KWARGS = (
-    "embed_dim",
-    "n_rounds",
-    "heads",
-    "concat",
-    "shared_rounds",
-    "layer_norm",
-    "pooling",
-    "activation_fn",
-    "negative_slope",
-    "backend",
-    "residual",
-    # The network selector and the arguments of the relational ablations (sb3_blocks.models.relational).
-    "network",
-    "rho_layers",
-    "ff_dim",
-    "readout",
-    "mlp_layers",
-    # Not a network argument: the node normaliser of the BlockGraph in front of the network.
-    "normalize_input",
-)
+#: Keys of a graph-network setting (``critic_graph_kwargs``, and the entries of
+#: ``features_extractor_kwargs`` that the critics copy): those of every core
+#: (:data:`~sb3_blocks.models.registry.NETWORK_KEYWORDS`, read from the network classes) and
+#: ``normalize_input``, the node normaliser of the BlockGraph in front of the network.
+GRAPH_KWARGS = (*NETWORK_KEYWORDS, "normalize_input")
 
 
 class GraphQNetwork(nn.Module):
@@ -106,9 +86,7 @@ class GraphQNetwork(nn.Module):
         super().__init__()
         graph_kwargs = dict(graph_kwargs or {})
         backend = graph_kwargs.pop("backend", "dense")
-        if graph_kwargs.get("network", "gatv2") != "gatv2":
-            graph_kwargs["n_nodes"] = n_nodes
-        self.gnn = make_graph_network(in_channels, backend, n_ensemble=n_ensemble, **graph_kwargs)
+        self.gnn = make_graph_network(in_channels, backend, n_nodes=n_nodes, n_ensemble=n_ensemble, **graph_kwargs)
         sizes = [cast(int, self.gnn.embed_dim), *net_arch]
         layers: List[nn.Module] = []
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
@@ -351,7 +329,7 @@ class GraphPolicyOptions:
         """``torch.compile`` the graph networks inside ``module`` when ``compile_networks`` is set."""
         if not self.compile_networks:
             return
-        graph_classes: Tuple[type, ...] = (DenseGraphNetwork, PyGGraphNetwork, *RELATIONAL_NETWORKS.values())
+        graph_classes = (*NETWORK_CLASSES.values(), *BACKEND_CLASSES.values())
         for child in module.modules():
             if isinstance(child, graph_classes):
                 child.compile()

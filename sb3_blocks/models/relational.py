@@ -59,21 +59,18 @@ iterated ``T`` times; the output is the global :math:`u^{(T)}` (``readout="globa
 :math:`z = \operatorname{MLP}([m_1 X_1, \dots, m_N X_N]) \in \mathbb{R}^d` for the fixed ``N``
 of the observation space.
 
-:func:`make_relational_network` builds one by name (:data:`RELATIONAL_NETWORKS`) and checks its
-keyword arguments; :func:`~sb3_blocks.models.registry.make_graph_network` and
-:class:`~sb3_blocks.models.extractors.GraphFeaturesExtractor` select it with ``network=``.
+:func:`~sb3_blocks.models.registry.make_graph_network` builds one by name (``network=``) and
+checks its keyword arguments against the class's own signature.
 """
 
 from __future__ import annotations
 
-import inspect
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Type, cast
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sb3_blocks.models.gatv2 import DenseGraphNetwork
 from sb3_blocks.models.layers import (
     MASK_FILL,
     EnsembleLayerNorm,
@@ -650,76 +647,11 @@ class MLPNetwork(_ResetMixin, nn.Module):
         )
 
 
-# ------------------------------------------------------------------------- registry
-#: The networks selectable by name besides ``"gatv2"`` (:class:`DenseGraphNetwork`).
-RELATIONAL_NETWORKS: Dict[str, Type[nn.Module]] = {
-    "deepset": DeepSetNetwork,
-    "mhsa": SelfAttentionNetwork,
-    "graph_network": GraphNetworkBlock,
-    "mlp": MLPNetwork,
-}
-
-#: Keyword arguments that GraphFeaturesExtractor always passes (GATv2's), with their defaults.
-_GATV2_DEFAULTS: Dict[str, Any] = {
-    name: param.default
-    for name, param in inspect.signature(DenseGraphNetwork.__init__).parameters.items()
-    if name not in ("self", "in_channels", "n_ensemble")
-}
-
-
-def network_kwargs(network: str) -> Tuple[str, ...]:
-    """The keyword arguments a network accepts (besides ``in_channels``, ``n_nodes`` and
-    ``n_ensemble``, which the policies pass)."""
-    if network == "gatv2":
-        return tuple(_GATV2_DEFAULTS) + ("backend",)
-    params = inspect.signature(RELATIONAL_NETWORKS[network].__init__).parameters
-    return tuple(name for name in params if name not in ("self", "in_channels", "n_nodes", "n_ensemble"))
-
-
-def make_relational_network(
-    network: str, in_channels: int, n_nodes: Optional[int] = None, n_ensemble: int = 1, **kwargs: Any
-) -> nn.Module:
-    """One of :data:`RELATIONAL_NETWORKS` by name, its keyword arguments checked.
-
-    GATv2's keyword arguments that a network has no use for (e.g. ``heads`` for
-    ``"deepset"``) are dropped when they hold GATv2's default (what
-    :class:`~sb3_blocks.models.extractors.GraphFeaturesExtractor` always passes), and refused
-    otherwise, so that no setting is silently ignored.
-
-    :param network: ``"deepset"``, ``"mhsa"``, ``"graph_network"`` or ``"mlp"``
-    :param in_channels: node size ``F``
-    :param n_nodes: the fixed number of nodes (only ``"mlp"`` uses it)
-    :param n_ensemble: number of independent copies ``K``
-    :raises ValueError: for an unknown network or keyword argument, or a GATv2 setting that
-        does not apply
-    """
-    check_choice("network", network, tuple(RELATIONAL_NETWORKS))
-    accepted = network_kwargs(network)
-    unknown = sorted(key for key in kwargs if key not in accepted and key not in _GATV2_DEFAULTS)
-    if unknown:
-        raise ValueError(f"unknown keyword argument(s) {unknown} for network={network!r}; valid: {', '.join(accepted)}")
-    passed: Dict[str, Any] = {}
-    for key, value in kwargs.items():
-        if key in accepted:
-            passed[key] = value
-        elif value is not _GATV2_DEFAULTS[key] and value != _GATV2_DEFAULTS[key]:
-            raise ValueError(
-                f"{key}={value!r} does not apply to network={network!r}; its keyword arguments: {', '.join(accepted)}"
-            )
-    cls = RELATIONAL_NETWORKS[network]
-    if network == "mlp":
-        passed["n_nodes"] = n_nodes
-    return cls(in_channels, n_ensemble=n_ensemble, **passed)
-
-
 __all__ = [
     "READOUTS",
-    "RELATIONAL_NETWORKS",
     "DeepSetNetwork",
     "GraphNetworkBlock",
     "MLPNetwork",
     "SelfAttentionBlock",
     "SelfAttentionNetwork",
-    "make_relational_network",
-    "network_kwargs",
 ]

@@ -2,7 +2,7 @@
 
 from sb3_blocks.training.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
 from sb3_blocks.training.config import ConfigError
-from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, evaluate
+from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
 from sb3_blocks.training.her import MovedGoalHerReplayBuffer
 from sb3_blocks.training.trainer import TrainArgs, Trainer, train, transfer_state
 
@@ -15,7 +15,6 @@ __all__ = [
     "Stage",
     "TrainArgs",
     "Trainer",
-    "evaluate",
     "latest_checkpoint",
     "save_checkpoint",
     "train",

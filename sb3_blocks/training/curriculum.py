@@ -23,17 +23,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, Callable, Dict, List, Optional
+import warnings
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 import yaml
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 
 from sb3_blocks.envs import parse_env_id
-from sb3_blocks.evaluation.media import write_video
-from sb3_blocks.evaluation.suite import run_episodes
 from sb3_blocks.training.config import ConfigError
 
 CURRICULUM_KEYS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "env_kwargs", "stages")
@@ -144,79 +141,113 @@ class Curriculum:
         return dataclasses.asdict(self)
 
 
-def evaluate(model: Any, env: VecEnv, n_episodes: int) -> Dict[str, float]:
-    """Success rate, mean return and mean length of ``n_episodes`` deterministic episodes."""
-    successes: List[float] = []
+class CurriculumCallback(EvalCallback):
+    """SB3's :class:`~stable_baselines3.common.callbacks.EvalCallback` on the current stage's
+    evaluation env, which ends the stage at the curriculum's threshold.
 
-    def record(local: Dict[str, Any], _: Dict[str, Any]) -> None:
-        if local["done"]:
-            successes.append(float(local["info"].get("is_success", 0.0)))
+    Every ``eval_freq`` env steps after the run's last evaluation (so a resumed run keeps its
+    schedule) it runs ``eval_episodes`` deterministic episodes and logs ``eval/mean_reward``,
+    ``eval/mean_ep_length``, ``eval/success_rate`` and ``curriculum/stage``; appends them to the
+    run's ``evaluations.npz`` (SB3's and rl-zoo3's file: timesteps, per-episode returns,
+    lengths and successes of every evaluation of the run, across stages and resumptions); then
+    has the trainer record it (stage history, best model); then calls ``callback_after_eval``
+    (which may read :attr:`last_success_rate` from its ``parent`` and stop the run by
+    returning False, e.g. an Optuna pruner); and stops ``learn()`` with :attr:`advance` set
+    when the success rate reaches the threshold.  SB3's best-by-return model is not written:
+    the trainer keeps the best by (stage, success, return).  Also writes the periodic
+    checkpoints.
 
-    returns, lengths = evaluate_policy(
-        model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, callback=record
-    )
-    return {
-        "success_rate": float(np.mean(successes)) if successes else 0.0,
-        "mean_reward": float(np.mean(returns)),
-        "mean_ep_length": float(np.mean(lengths)),
-    }
-
-
-class CurriculumCallback(BaseCallback):
-    """Evaluates the current stage every ``eval_freq`` env steps; logs ``eval/success_rate``,
-    ``eval/mean_reward`` and ``curriculum/stage``; saves the best model; stops ``learn()``
-    when the success rate reaches the threshold, so that the trainer advances the stage.
-    Also triggers periodic checkpoints.
-
-    :param trainer: the object that owns the run (``eval_env``, ``on_evaluation``,
-        ``save_checkpoint``, ``curriculum``)
+    :param trainer: the object that owns the run (``eval_env``, ``curriculum``, ``n_envs``,
+        ``last_eval_step``, ``run_dir``, ``on_evaluation``, ``save_checkpoint``)
     :param save_freq: env steps between checkpoints (0: only at stage ends and the end)
+    :param callback_after_eval: called after every evaluation; False ends the run
+    :param verbose: SB3 verbosity
     """
 
-    def __init__(self, trainer: Any, save_freq: int = 0, verbose: int = 0) -> None:
-        super().__init__(verbose)
+    def __init__(
+        self,
+        trainer: Any,
+        save_freq: int = 0,
+        callback_after_eval: Optional[BaseCallback] = None,
+        verbose: int = 0,
+    ) -> None:
+        curriculum = trainer.curriculum
+        super().__init__(
+            trainer.eval_env,
+            # never None, so that EvalCallback always calls _on_event after an evaluation
+            callback_after_eval=callback_after_eval or CallbackList([]),
+            n_eval_episodes=curriculum.eval_episodes,
+            eval_freq=max(1, curriculum.eval_freq // trainer.n_envs),
+            log_path=str(trainer.run_dir),
+            deterministic=True,
+            verbose=verbose,
+            warn=False,
+        )
         self.trainer = trainer
         self.save_freq = save_freq
+        #: Whether the last ``learn()`` stopped because the stage passed.
         self.advance = False
-        self._last_eval: Optional[int] = None
+        #: Success rate of the last evaluation.
+        self.last_success_rate = 0.0
+        #: Whether ``callback_after_eval`` ended the run.
+        self.stopped_by_callback = False
         self._last_save: Optional[int] = None
+        self._load_evaluations()
+
+    def _load_evaluations(self) -> None:
+        """Continue the run's ``evaluations.npz``: its evaluations up to the trainer's last
+        one (later ones belong to steps after the checkpoint, which are done again)."""
+        assert self.log_path is not None
+        path = self.log_path + ".npz"
+        if not os.path.exists(path):
+            return
+        with np.load(path) as data:
+            keep = data["timesteps"] <= self.trainer.last_eval_step
+            self.evaluations_timesteps = data["timesteps"][keep].tolist()
+            self.evaluations_results = data["results"][keep].tolist()
+            self.evaluations_length = data["ep_lengths"][keep].tolist()
+            if "successes" in data:
+                self.evaluations_successes = data["successes"][keep].tolist()
+
+    def _init_callback(self) -> None:
+        with warnings.catch_warnings():  # a SubprocVecEnv trains, a DummyVecEnv evaluates: intended
+            warnings.filterwarnings("ignore", "Training and eval env are not of the same type")
+            super()._init_callback()
 
     def _on_training_start(self) -> None:
+        super()._on_training_start()
         self.advance = False
-        if self._last_eval is None:
-            self._last_eval = self.trainer.last_eval_step
+        # EvalCallback evaluates when n_calls % eval_freq == 0: count from the last evaluation.
+        self.n_calls = (self.num_timesteps - self.trainer.last_eval_step) // self.model.n_envs
         if self._last_save is None:
             self._last_save = self.num_timesteps
 
     def _on_step(self) -> bool:
-        curriculum = self.trainer.curriculum
-        assert self._last_eval is not None and self._last_save is not None
-        if self.num_timesteps - self._last_eval >= curriculum.eval_freq:
-            self._last_eval = self.num_timesteps
-            result = evaluate(self.model, self.trainer.eval_env, curriculum.eval_episodes)
-            self.logger.record("eval/success_rate", result["success_rate"])
-            self.logger.record("eval/mean_reward", result["mean_reward"])
-            self.logger.record("eval/mean_ep_length", result["mean_ep_length"])
-            self.logger.record("curriculum/stage", self.trainer.stage)
-            self.logger.dump(self.num_timesteps)
-            if not self.trainer.on_evaluation(result):
-                return False  # a hook ended the run
-            if curriculum.threshold is not None and result["success_rate"] >= curriculum.threshold:
-                self.advance = True
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.logger.record("curriculum/stage", self.trainer.stage)  # dumped with the evaluation
+            if not super()._on_step():
                 return False
+        assert self._last_save is not None
         if self.save_freq and self.num_timesteps - self._last_save >= self.save_freq:
             self._last_save = self.num_timesteps
             self.trainer.save_checkpoint()
         return True
 
-
-def record_video(model: Any, make_env: Callable[[], Any], path: str, seed: int = 0, max_steps: int = 1000) -> str:
-    """Run one deterministic episode on ``make_env()`` (an ``rgb_array`` env) into an mp4, with
-    the evaluation's episode runner and video writer."""
-    env = make_env()
-    frames: List[Any] = []
-    try:
-        run_episodes(model, env, 1, seed, frames=frames, max_steps=max_steps)
-    finally:
-        env.close()
-    return write_video(frames, path, fps=env.metadata.get("render_fps", 25))
+    def _on_event(self) -> bool:
+        """After each evaluation (EvalCallback calls it): record, ``callback_after_eval``, threshold."""
+        self.last_success_rate = float(np.mean(self._is_success_buffer)) if self._is_success_buffer else 0.0
+        self.trainer.on_evaluation(
+            {
+                "success_rate": self.last_success_rate,
+                "mean_reward": self.last_mean_reward,
+                "mean_ep_length": float(np.mean(self.evaluations_length[-1])),
+            }
+        )
+        if not super()._on_event():
+            self.stopped_by_callback = True
+            return False
+        threshold = self.trainer.curriculum.threshold
+        if threshold is not None and self.last_success_rate >= threshold:
+            self.advance = True
+            return False
+        return True

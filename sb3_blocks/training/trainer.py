@@ -21,7 +21,7 @@ import re
 import shutil
 import warnings
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Type
+from typing import Any, Dict, List, Optional, Tuple, Type
 
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -33,6 +33,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_blocks.envs.registration import build_env
+from sb3_blocks.evaluation.suite import record_video
 from sb3_blocks.models.algorithms import algorithms, load_networks
 from sb3_blocks.resources import ResourceError, config_file, hyperparams_dir, model_argument
 from sb3_blocks.training import checkpoint as ckpt
@@ -47,7 +48,7 @@ from sb3_blocks.training.config import (
     select_entry,
     with_network,
 )
-from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage, record_video
+from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 
 #: The folder of the default config files: a checkout's top-level ``hyperparams/``, else
@@ -228,10 +229,11 @@ class Trainer:
         self.last_eval_step: int = state.get("last_eval_step", 0)
         self.best: Optional[List[float]] = state.get("best")
         self.model: Any = None
-        #: Called after every evaluation with (trainer, result); a hook that returns False
-        #: ends the run (e.g. an Optuna pruner).  See :attr:`stopped_by_hook`.
-        self.evaluation_hooks: List[Callable[[Trainer, Dict[str, float]], Optional[bool]]] = []
-        self.stopped_by_hook = False
+        #: Called after every evaluation (each stage's :class:`CurriculumCallback` gets it as
+        #: ``callback_after_eval``; its ``parent`` is that callback); returning False ends the
+        #: run (e.g. an Optuna pruner).  See :attr:`stopped_by_callback`.
+        self.callback_after_eval: Optional[BaseCallback] = None
+        self.stopped_by_callback = False
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None
         self.eval_env: Optional[VecEnv] = None
@@ -327,8 +329,8 @@ class Trainer:
             )
             self._write_history()
 
-    def on_evaluation(self, result: Dict[str, float]) -> bool:
-        """Record an evaluation, keep the best model, run the hooks; False stops the run."""
+    def on_evaluation(self, result: Dict[str, float]) -> None:
+        """Record an evaluation in the stage history; keep the best model."""
         step = int(self.model.num_timesteps)
         self.last_eval_step = step
         entry = self.history[self.stage]
@@ -345,11 +347,6 @@ class Trainer:
             f"step {step}: stage {self.stage} ({self.current.name}) success {result['success_rate']:.2f} "
             f"return {result['mean_reward']:.1f}"
         )
-        for hook in self.evaluation_hooks:
-            if hook(self, result) is False:
-                self.stopped_by_hook = True
-                return False
-        return True
 
     def _log(self, message: str) -> None:
         if self.args.verbose >= 1:
@@ -433,6 +430,10 @@ class Trainer:
         self._log(f"video {out}")
         return out
 
+    def stage_callback(self) -> CurriculumCallback:
+        """The evaluation callback of the current stage (on its evaluation env)."""
+        return CurriculumCallback(self, save_freq=self.args.save_freq, callback_after_eval=self.callback_after_eval)
+
     def status_callback(self) -> Optional[ProgressCallback]:
         """The callback of the status lines (None below ``verbose`` 1), one for the whole run."""
         if self.args.verbose < 1:
@@ -451,19 +452,17 @@ class Trainer:
             f"step {self.model.num_timesteps} of {self.total_timesteps}, evaluating every "
             f"{self.curriculum.eval_freq} steps"
         )
-        callback = CurriculumCallback(self, save_freq=self.args.save_freq)
         status = self.status_callback()
         try:
             while self.model.num_timesteps < self.total_timesteps:
                 remaining = self.total_timesteps - self.model.num_timesteps
+                callback = self.stage_callback()
                 callbacks: BaseCallback = callback if status is None else CallbackList([callback, status])
                 self.model.learn(
                     remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
                 )
-                if not callback.advance:
-                    break
-                callback = CurriculumCallback(self, save_freq=self.args.save_freq)
-                if not self._advance():
+                self.stopped_by_callback = callback.stopped_by_callback
+                if not callback.advance or not self._advance():
                     break
             self.save_checkpoint(force=False)
             tmp = self.run_dir / ".model.tmp.zip"
@@ -494,12 +493,29 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
         for stage in curriculum.stages:
             stage.env_kwargs = {**env_kwargs, **stage.env_kwargs, **args.env_kwargs}
             stage.eval_env_kwargs = {**eval_env_kwargs, **stage.eval_env_kwargs}
+    _override_evaluation(curriculum, args)
+    Curriculum.__post_init__(curriculum)
+    return curriculum
+
+
+def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
+    """Apply ``--eval-freq`` / ``--eval-episodes`` (a new run's or a resumed one's)."""
     if args.eval_freq is not None:
         curriculum.eval_freq = args.eval_freq
     if args.eval_episodes is not None:
         curriculum.eval_episodes = args.eval_episodes
-    Curriculum.__post_init__(curriculum)
-    return curriculum
+
+
+#: Keys of a resolved entry that configure the run, not the algorithm.
+RUN_KEYS = ("n_timesteps", "n_envs", "env_kwargs", "eval_env_kwargs")
+
+
+def _split_run_keys(resolved: Dict[str, Any]) -> Tuple[Dict[str, Any], Dict[str, Any]]:
+    """``(algorithm keyword arguments, run keys)`` of a resolved entry (the policy defaults
+    to SB3's ``MultiInputPolicy``)."""
+    run = {key: resolved.pop(key) for key in RUN_KEYS if key in resolved}
+    resolved.setdefault("policy", "MultiInputPolicy")
+    return resolved, run
 
 
 def _trained_agent_path(path: Optional[str]) -> Optional[Path]:
@@ -577,16 +593,13 @@ def start(args: TrainArgs) -> Trainer:
         )
     trained_agent = _trained_agent_path(args.trained_agent)
     hyperparams = _split_hyperparams(args, select_entry(data, stages[args.start_stage], conf_file), algo_class)
-    resolved = resolve(hyperparams, algo_class)
-    n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else resolved.pop("n_timesteps", 100_000))
-    resolved.pop("n_timesteps", None)
+    resolved, run_keys = _split_run_keys(resolve(hyperparams, algo_class))
+    n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else run_keys.get("n_timesteps", 100_000))
     if n_timesteps < 1:
         raise ConfigError(f"n_timesteps must be >= 1, got {n_timesteps}")
-    n_envs = int(args.n_envs or resolved.pop("n_envs", 1))
-    resolved.pop("n_envs", None)
-    env_kwargs = {**resolved.pop("env_kwargs", {}), **args.env_kwargs}
-    eval_env_kwargs = resolved.pop("eval_env_kwargs", {})
-    resolved.setdefault("policy", "MultiInputPolicy")
+    n_envs = int(args.n_envs or run_keys.get("n_envs", 1))
+    env_kwargs = {**run_keys.get("env_kwargs", {}), **args.env_kwargs}
+    eval_env_kwargs = run_keys.get("eval_env_kwargs", {})
     curriculum = _curriculum_for(args, env_kwargs, eval_env_kwargs)
     get_device(args.device)  # fails early on an unknown device string
     name = curriculum.stages[0].env if args.env else Path(args.curriculum or DEFAULT_CURRICULUM).stem
@@ -663,13 +676,10 @@ def resume(args: TrainArgs) -> Trainer:
     try:
         with open(config_path) as file:
             config = yaml.safe_load(file)
-        curriculum = Curriculum.from_dict({"stages": config["curriculum"]["stages"]}, str(config_path))
+        # config.yml holds the resolved curriculum (every stage's env kwargs merged): read it back.
+        curriculum = Curriculum.from_dict(config["curriculum"], str(config_path))
     except (yaml.YAMLError, KeyError, TypeError) as error:
         raise ConfigError(f"{config_path} is corrupt: {error}") from error
-    for key in ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer"):
-        setattr(curriculum, key, config["curriculum"][key])
-    for stage, raw in zip(curriculum.stages, config["curriculum"]["stages"]):
-        stage.env_kwargs, stage.eval_env_kwargs = raw["env_kwargs"], raw["eval_env_kwargs"]
     if args.env and args.env != config.get("env"):
         raise ConfigError(f"{run_dir} was trained on {config.get('env') or 'a curriculum'}, not {args.env}")
     if args.algo and args.algo != config["algo"]:
@@ -685,14 +695,8 @@ def resume(args: TrainArgs) -> Trainer:
     if path is None:
         raise ckpt.CheckpointError(f"no complete checkpoint in {run_dir / 'checkpoints'}")
     state = ckpt.read_state(path)
-    if args.eval_freq is not None:
-        curriculum.eval_freq = args.eval_freq
-    if args.eval_episodes is not None:
-        curriculum.eval_episodes = args.eval_episodes
-    resolved = resolve(config["hyperparams"], algo_class)
-    for key in ("n_timesteps", "n_envs", "env_kwargs", "eval_env_kwargs"):
-        resolved.pop(key, None)
-    resolved.setdefault("policy", "MultiInputPolicy")
+    _override_evaluation(curriculum, args)
+    resolved, _ = _split_run_keys(resolve(config["hyperparams"], algo_class))
     trainer_args = dataclasses.replace(
         args,
         algo=config["algo"],

@@ -7,7 +7,9 @@ import math
 import re
 import shutil
 import socket
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, List, Mapping, Optional
+
+from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_blocks.tuning import samplers
 from sb3_blocks.tuning.config import Base, Log, TuneArgs, study_dir
@@ -49,6 +51,46 @@ def divergence_reason(model: Any, result: Optional[Mapping[str, float]] = None) 
     if isinstance(log_ent_coef, torch.Tensor) and not torch.isfinite(log_ent_coef).all():
         return "non-finite entropy coefficient"
     return None
+
+
+# -------------------------------------------------------------- trial reports
+class TrialReportCallback(BaseCallback):
+    """The pruning hook of a trial, as the ``callback_after_eval`` of every stage's
+    :class:`~sb3_blocks.training.curriculum.CurriculumCallback` (rl-zoo3's
+    ``TrialEvalCallback`` does the same inside its ``EvalCallback``).
+
+    After each evaluation it reports ``stage + success rate`` to the trial (step: the
+    evaluation's index) and ends training, with :attr:`reason` set, when the model has
+    diverged or the pruner prunes the trial.
+
+    :param trial: the Optuna trial
+    :param pruner: the pruner's name (for the reason)
+    """
+
+    def __init__(self, trial: Any, pruner: str) -> None:
+        super().__init__()
+        self.trial = trial
+        self.pruner = pruner
+        self.n_evaluations = 0
+        #: Why the trial was stopped, or None.
+        self.reason: Optional[str] = None
+
+    def _on_step(self) -> bool:
+        evaluation: Any = self.parent
+        assert evaluation is not None, "TrialReportCallback runs as a CurriculumCallback's callback_after_eval"
+        self.n_evaluations += 1
+        step = int(self.num_timesteps)
+        result = {"success_rate": evaluation.last_success_rate, "mean_reward": evaluation.last_mean_reward}
+        diverged = divergence_reason(self.model, result)
+        if diverged:
+            self.reason = f"diverged at step {step}: {diverged}"
+            return False
+        value = evaluation.trainer.stage + evaluation.last_success_rate
+        self.trial.report(value, self.n_evaluations)
+        if self.trial.should_prune():
+            self.reason = f"{self.pruner} pruner at evaluation {self.n_evaluations} (step {step}): value {value:.3f}"
+            return False
+        return True
 
 
 # ------------------------------------------------------------------- objective
@@ -100,7 +142,8 @@ class Objective:
     def __call__(self, trial: Any) -> float:
         import optuna
 
-        from sb3_blocks.training.curriculum import evaluate
+        from sb3_blocks.envs.registration import build_env
+        from sb3_blocks.evaluation.suite import run_episodes
         from sb3_blocks.training.trainer import start
 
         params = samplers.sample(trial, self.base.space, self.base.resolved)
@@ -108,25 +151,8 @@ class Objective:
         trial.set_user_attr("run_dir", str(trainer.run_dir))
         trial.set_user_attr("host", socket.gethostname())  # run folders stay on the machine that ran them
         reason: List[str] = []
-        n_evaluations = [0]
-
-        def report(trainer: Any, result: Dict[str, float]) -> Optional[bool]:
-            n_evaluations[0] += 1
-            step = int(trainer.model.num_timesteps)
-            diverged = divergence_reason(trainer.model, result)
-            if diverged:
-                reason.append(f"diverged at step {step}: {diverged}")
-                return False
-            value = trainer.stage + result["success_rate"]
-            trial.report(value, n_evaluations[0])
-            if trial.should_prune():
-                reason.append(
-                    f"{self.args.pruner} pruner at evaluation {n_evaluations[0]} (step {step}): value {value:.3f}"
-                )
-                return False
-            return None
-
-        trainer.evaluation_hooks.append(report)
+        report = TrialReportCallback(trial, self.args.pruner)
+        trainer.callback_after_eval = report
         try:
             trainer.run()
         except Exception as error:
@@ -136,6 +162,8 @@ class Objective:
             reason.append(f"diverged at step {int(trainer.model.num_timesteps)}: {diverged}")
         finally:
             shutil.rmtree(trainer.run_dir / "checkpoints", ignore_errors=True)
+        if report.reason:
+            reason.insert(0, report.reason)
         if not reason:  # the steps after the last evaluation may have diverged too
             diverged = divergence_reason(trainer.model)
             if diverged:
@@ -147,9 +175,11 @@ class Objective:
         if evaluations:
             success = float(evaluations[-1]["success_rate"])
         else:  # e.g. a curriculum stage that began at the last step
-            env = trainer.make_eval_env()
+            stage = trainer.current
+            env = build_env(stage.eval_env or stage.env, **stage.eval_env_kwargs)
             try:
-                success = evaluate(trainer.model, env, self.args.eval_episodes)["success_rate"]
+                episodes = run_episodes(trainer.model, env, self.args.eval_episodes, seed=self.args.seed)
             finally:
                 env.close()
+            success = sum(episode.success for episode in episodes) / max(1, len(episodes))
         return float(trainer.stage + success)

@@ -113,6 +113,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         p_start_in_gripper=0.5,
         p_start_near_block=0.5,
         distance_threshold=0.04,
+        gripper_away=False,
     )
     names = [
         "n_blocks_range",
@@ -126,6 +127,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "p_start_in_gripper",
         "p_start_near_block",
         "distance_threshold",
+        "gripper_away",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

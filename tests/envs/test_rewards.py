@@ -57,6 +57,33 @@ def test_gripper_away_needs_distance_from_every_goal():
         assert compute_reward(a, d, "Incremental") == expected
 
 
+def test_without_gripper_away_every_placed_block_gives_zero_wherever_the_gripper_is():
+    desired = np.array([[1.2, 0.7, TABLE_Z], [1.4, 0.8, TABLE_Z]])
+    d = np.concatenate([desired.ravel(), np.zeros(3)])
+    far = np.concatenate([desired.ravel(), (1.3, 0.95, 0.8)])
+    near = np.concatenate([desired.ravel(), desired[1] + (0.0, 0.0, 0.03)])
+    misplaced = np.concatenate([(desired + (0.0, 0.2, 0.0)).ravel(), (1.3, 0.95, 0.8)])
+    one_off = np.concatenate([desired.ravel(), (1.3, 0.95, 0.8)])
+    one_off[1] += 0.06
+    for reward, placed, one, none in (("Incremental", 0.0, -1.0, -2.0), ("Sparse", 0.0, -1.0, -1.0)):
+        assert compute_reward(far, d, reward) == 1.0  # the default pays the +1
+        assert compute_reward(far, d, reward, gripper_away=False) == placed
+        assert compute_reward(near, d, reward, gripper_away=False) == placed
+        assert compute_reward(one_off, d, reward, gripper_away=False) == one
+        assert compute_reward(misplaced, d, reward, gripper_away=False) == none
+    for reward in ("Block1Only", "Dense"):  # they have no +1: the flag changes nothing
+        for a in (far, near, one_off, misplaced):
+            assert compute_reward(a, d, reward, gripper_away=False) == compute_reward(a, d, reward)
+    env = FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", gripper_away=False)
+    batch = np.stack([far, near, one_off, misplaced])
+    np.testing.assert_array_equal(env.compute_reward(batch, np.stack([d] * 4), [{}] * 4), [0.0, 0.0, -1.0, -2.0])
+
+
+def test_gripper_away_must_be_a_bool():
+    with pytest.raises(ValueError, match="gripper_away must be True or False, got 'no'"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", gripper_away="no")
+
+
 @pytest.mark.parametrize("reward", REWARD_TYPES)
 def test_batched_equals_per_sample_including_the_plus_one_case(reward):
     rng = np.random.default_rng(0)

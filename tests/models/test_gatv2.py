@@ -15,7 +15,7 @@ from sb3_blocks.models import (
     batched_edge_index,
     kernels,
 )
-from sb3_blocks.models.gatv2 import _gatv2_attention_autograd, _GATv2Attention, gatv2_attention
+from sb3_blocks.models.gatv2 import _GATv2Attention, gatv2_attention, gatv2_attention_weights
 from sb3_blocks.models.layers import MASK_FILL
 from tests.models.helpers import random_mask
 
@@ -111,9 +111,10 @@ def test_attention_backward_is_exact(kernel):
     with kernels.use_attention_kernel(kernel):
         assert torch.autograd.gradcheck(lambda a, r, w: gatv2_attention(a, r, w, mask, 0.2), (x_l, x_r, att))
         assert torch.autograd.gradcheck(lambda a, w: gatv2_attention(a, a, w, None, 0.1), (x_l, att))
-        torch.testing.assert_close(
-            gatv2_attention(x_l, x_r, att, mask, 0.2), _gatv2_attention_autograd(x_l, x_r, att, mask, 0.2)
-        )
+        # The definition: o_i = sum_j alpha_ij x^l_j, per head.
+        alpha = gatv2_attention_weights(x_l, x_r, att, mask, 0.2)  # (K, B, N_i, N_j, H)
+        expected = (alpha.unsqueeze(-1) * x_l.view(k, b, 1, n, h, c)).sum(dim=3).reshape(k, b, n, h * c)
+        torch.testing.assert_close(gatv2_attention(x_l, x_r, att, mask, 0.2), expected)
         with pytest.raises(ValueError, match="negative_slope"):
             gatv2_attention(x_l, x_r, att, None, -0.1)
 

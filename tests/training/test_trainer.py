@@ -444,3 +444,55 @@ def test_parallel_envs_and_video(tmp_path):
         assert isinstance(trainer.env, SubprocVecEnv) and trainer.env.num_envs == 2
     finally:
         trainer.close()
+
+
+def test_evaluations_npz_continues_across_resume_and_matches_the_stage_history(tmp_path):
+    assert main(cli_args(tmp_path, "--env", ENV1, "-n", "300", "--eval-freq", "100", "--eval-episodes", "2")) == 0
+    run = only_run(tmp_path)
+    assert main(["--resume", str(run), "-n", "200", "--verbose", "0"]) == 0
+    with np.load(run / "evaluations.npz") as data:
+        timesteps, results, successes = data["timesteps"], data["results"], data["successes"]
+        lengths = data["ep_lengths"]
+    assert timesteps.tolist() == [100, 200, 300, 400, 500]  # nothing repeated, nothing lost on resume
+    assert results.shape == lengths.shape == successes.shape == (5, 2)
+    history = yaml.safe_load((run / "stage_history.json").read_text())[0]["evaluations"]
+    assert [e["step"] for e in history] == timesteps.tolist()
+    np.testing.assert_allclose([e["mean_reward"] for e in history], results.mean(axis=1))
+    np.testing.assert_allclose([e["success_rate"] for e in history], successes.mean(axis=1))
+    assert all(e["mean_ep_length"] == 50.0 for e in history)
+
+
+def test_a_callback_after_eval_sees_each_evaluation_and_can_end_the_run(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_blocks.training.curriculum import CurriculumCallback
+
+    class StopAtSecond(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def _on_step(self):
+            assert isinstance(self.parent, CurriculumCallback)
+            self.seen.append((self.num_timesteps, self.parent.last_success_rate))
+            return len(self.seen) < 2
+
+    trainer = start(
+        TrainArgs(
+            env=ENV1,
+            n_timesteps=600,
+            conf_file=str(write_conf(tmp_path)),
+            log_folder=str(tmp_path / "logs"),
+            eval_freq=100,
+            eval_episodes=2,
+            verbose=0,
+            save_freq=0,
+        )
+    )
+    stop = StopAtSecond()
+    trainer.callback_after_eval = stop
+    run = trainer.run()
+    assert [step for step, _ in stop.seen] == [100, 200] and trainer.stopped_by_callback
+    assert trainer.model.num_timesteps == 200
+    history = yaml.safe_load((run / "stage_history.json").read_text())[0]["evaluations"]
+    assert [(e["step"], e["success_rate"]) for e in history] == stop.seen  # recorded before the callback ran
