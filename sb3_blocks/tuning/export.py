@@ -3,10 +3,10 @@ trial (``trials.csv``), parameter importances and Optuna's plots."""
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import warnings
+from datetime import timedelta
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
@@ -107,40 +107,36 @@ def write_best(study: Any, base: Base, args: TuneArgs, path: Path) -> Optional[P
     return path
 
 
+#: trials.csv's names for the columns of Optuna's ``trials_dataframe`` that are ours.
+_TRIAL_COLUMNS = {
+    "duration": "duration_s",
+    "user_attrs_pruned_reason": "pruned_reason",
+    "system_attrs_failed_trial": "retry_of",  # set by Optuna's RetryFailedTrialCallback
+    "user_attrs_host": "host",
+    "user_attrs_run_dir": "run_dir",
+}
+
+
 def write_trials_csv(study: Any, path: Path) -> Path:
-    """One row per trial: number, state, value, times, parameters, pruning reason, the failed
-    trial it reruns (``retry_of``, see :func:`open_storage`), host and run folder, intermediate
-    values (JSON).
+    """Optuna's ``trials_dataframe`` as CSV, one row per trial: number, state, value, times,
+    duration in seconds, ``params_*``, the pruning reason, the failed trial it reruns
+    (``retry_of``, see :func:`open_storage`), host, run folder, the other user and system
+    attributes, and the intermediate values (``intermediate_values_<evaluation>``).
 
     :param study: the study
-    :param path: the CSV file
+    :param path: the CSV file (written atomically)
     """
-    trials = study.get_trials(deepcopy=False)
-    param_names = sorted({name for t in trials for name in t.params})
-    fields = ["number", "state", "value", "datetime_start", "datetime_complete", "duration_s"]
-    fields += [f"params_{n}" for n in param_names]
-    fields += ["pruned_reason", "retry_of", "host", "run_dir", "intermediate_values"]
+    attrs: Tuple[str, ...] = ("number", "state", "value", "datetime_start", "datetime_complete", "duration")
+    attrs += ("params", "user_attrs", "system_attrs", "intermediate_values")
+    frame = study.trials_dataframe(attrs=attrs)
+    for column in _TRIAL_COLUMNS:
+        if column not in frame.columns:
+            frame[column] = None
+    frame = frame.rename(columns=_TRIAL_COLUMNS)
+    frame["duration_s"] = frame["duration_s"].map(lambda d: d.total_seconds() if isinstance(d, timedelta) else None)
     tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=fields)
-        writer.writeheader()
-        for t in trials:
-            duration = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete else None
-            row: Dict[str, Any] = {
-                "number": t.number,
-                "state": t.state.name,
-                "value": "" if t.value is None else t.value,
-                "datetime_start": t.datetime_start.isoformat() if t.datetime_start else "",
-                "datetime_complete": t.datetime_complete.isoformat() if t.datetime_complete else "",
-                "duration_s": "" if duration is None else round(duration, 3),
-                "pruned_reason": t.user_attrs.get("pruned_reason", ""),
-                "retry_of": t.system_attrs.get("failed_trial", ""),
-                "host": t.user_attrs.get("host", ""),
-                "run_dir": t.user_attrs.get("run_dir", ""),
-                "intermediate_values": json.dumps({str(k): v for k, v in sorted(t.intermediate_values.items())}),
-            }
-            row.update({f"params_{n}": t.params.get(n, "") for n in param_names})
-            writer.writerow(row)
+    # nullable dtypes: an integer parameter that some trials lack stays "16", not "16.0"
+    frame.convert_dtypes().to_csv(tmp, index=False)
     os.replace(tmp, path)
     return path
 
