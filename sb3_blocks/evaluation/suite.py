@@ -47,7 +47,7 @@ def _table_id(n_blocks: int, stack_only: bool, case: str) -> str:
     return format_env_id(EnvId(n_blocks=n_blocks, reward_type="Incremental", stack_only=stack_only, case=case))
 
 
-#: Seed 000 Table 1: an agent trained on stacking 3 blocks, evaluated zero-shot:
+#: Azize 2021, Table 1: an agent trained on stacking 3 blocks, evaluated zero-shot:
 #: ``(label, env id, paper's success rate, its +- std)``.
 TABLE1: Tuple[Tuple[str, str, Optional[float], Optional[float]], ...] = (
     ("3Blocks Stack-True", _table_id(3, True, "Singletower"), 1.0, None),
