@@ -196,12 +196,25 @@ class CurriculumCallback(EvalCallback):
 
     def _load_evaluations(self) -> None:
         """Continue the run's ``evaluations.npz``: its evaluations up to the trainer's last
-        one (later ones belong to steps after the checkpoint, which are done again)."""
+        one (later ones belong to steps after the checkpoint, which are done again).  A file
+        of another number of episodes per evaluation (``--eval-episodes`` changed on resume)
+        cannot be continued (its arrays are per episode): it is kept as
+        ``evaluations_until_step_<step>.npz`` and a new one begins."""
         assert self.log_path is not None
         path = self.log_path + ".npz"
         if not os.path.exists(path):
             return
         with np.load(path) as data:
+            if data["results"].shape[1:] != (self.n_eval_episodes,):
+                kept = f"{self.log_path}_until_step_{self.trainer.last_eval_step}.npz"
+                warnings.warn(
+                    f"{path} has {data['results'].shape[1]} episodes per evaluation, this run "
+                    f"{self.n_eval_episodes}: kept as {kept}, a new one begins",
+                    stacklevel=2,
+                )
+                data.close()
+                os.replace(path, kept)
+                return
             keep = data["timesteps"] <= self.trainer.last_eval_step
             self.evaluations_timesteps = data["timesteps"][keep].tolist()
             self.evaluations_results = data["results"][keep].tolist()

@@ -460,6 +460,12 @@ def test_evaluations_npz_continues_across_resume_and_matches_the_stage_history(t
     np.testing.assert_allclose([e["mean_reward"] for e in history], results.mean(axis=1))
     np.testing.assert_allclose([e["success_rate"] for e in history], successes.mean(axis=1))
     assert all(e["mean_ep_length"] == 50.0 for e in history)
+    # Another number of episodes per evaluation: the file is kept under another name, a new one begins.
+    with pytest.warns(UserWarning, match="has 2 episodes per evaluation, this run 3"):
+        assert main(["--resume", str(run), "-n", "100", "--eval-episodes", "3", "--verbose", "0"]) == 0
+    with np.load(run / "evaluations_until_step_500.npz") as old, np.load(run / "evaluations.npz") as new:
+        assert old["timesteps"].tolist() == timesteps.tolist()
+        assert new["timesteps"].tolist() == [600] and new["results"].shape == (1, 3)
 
 
 def test_a_callback_after_eval_sees_each_evaluation_and_can_end_the_run(tmp_path):
