@@ -75,8 +75,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     (see :mod:`sb3_blocks.envs.rewards`): ``Sparse``: -1 while any block is misplaced;
     ``Incremental``: minus the number of misplaced blocks; with every block placed both give
     +1 when the gripper is more than ``2 eps`` from every goal ("gripper away", Azize 2021,
-    section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  ``Block1Only``: -1 while
-    block 0 is misplaced, else 0.
+    section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  With
+    ``supported_only=True``, ``Incremental`` counts a block as placed only when the blocks
+    beneath its goal are placed too (a tower pays bottom-up; a block held in the air above an
+    empty base pays nothing).  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
     **Starting State**
@@ -122,6 +124,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param distance_threshold: ``eps``, metres
     :param gripper_away: ``Sparse`` and ``Incremental`` pay +1 when every block is placed and
         the gripper is away (True, the original); False: 0 once every block is placed
+    :param supported_only: ``Incremental`` counts a block as placed only when every block
+        whose goal lies beneath its goal is placed (False, the original, counts each block alone)
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
@@ -131,7 +135,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     * v1: this implementation; same ids, layout and rewards as the original v1, with its
       bugs fixed (pickling keeps every argument, seeded RNG only, tower heights counted
       once, time limit as truncation, block velocities zeroed at reset).  Later options
-      (``p_start_*``, ``gripper_away``) default to the original behaviour.
+      (``p_start_*``, ``gripper_away``, ``supported_only``) default to the original behaviour.
     """
 
     def __init__(
@@ -153,6 +157,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         height: Optional[int] = None,
         camera_config: Optional[Dict[str, Any]] = None,
         gripper_away: bool = True,
+        supported_only: bool = False,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -173,6 +178,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             height,
             camera_config,
             gripper_away,
+            supported_only,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -182,7 +188,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         ):
             if value not in valid:
                 raise ValueError(f"unknown {name} {value!r}; valid values: {', '.join(valid)}")
-        for flag, setting in (("stack_only", stack_only), ("gripper_away", gripper_away)):
+        for flag, setting in (
+            ("stack_only", stack_only),
+            ("gripper_away", gripper_away),
+            ("supported_only", supported_only),
+        ):
             if not isinstance(setting, (bool, np.bool_)):
                 raise ValueError(f"{flag} must be True or False, got {setting!r}")
         if max_blocks is not None:
@@ -208,6 +218,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_near_block = _probability("p_start_near_block", p_start_near_block)
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
+        self.supported_only = bool(supported_only)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -274,7 +285,12 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         """The one reward hook: rewards and successes of goals ``(..., 3M + 3)``.  Step,
         :meth:`compute_reward` and :meth:`_is_success` all go through it."""
         return rewards.reward_and_success(
-            achieved_goal, desired_goal, self.reward_type, self.distance_threshold, self.gripper_away
+            achieved_goal,
+            desired_goal,
+            self.reward_type,
+            self.distance_threshold,
+            self.gripper_away,
+            self.supported_only,
         )
 
     def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:

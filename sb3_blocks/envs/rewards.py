@@ -21,6 +21,12 @@ gripper is more than ``2 eps`` from every real block goal:
   (every block placed gives ``0``, wherever the gripper is).  Under HER's relabelled goals
   (mostly "the blocks stay where they are") the ``+1`` rewards keeping the gripper away
   from every block, which a policy learning to reach a block has to unlearn.
+* With ``supported_only=True`` ``Incremental`` counts a block as placed only when every
+  block whose goal lies beneath its goal (within a block's width in x and y, lower by at
+  least half a block) is placed too: a tower pays for its levels bottom-up.  Without it,
+  a block held in the air at its goal above an empty base pays as much as the base block
+  placed, and a policy settles there (run PRN, BENCHMARKS.md).  Success is unchanged (every
+  block placed), and so are the other reward types.
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
 * ``Dense``: ``-sum_i d_i`` over real blocks (batch-safe, unlike the original).
 """
@@ -31,6 +37,7 @@ from typing import Tuple
 
 import numpy as np
 
+from sb3_blocks.envs.goals import BLOCK_SIZE
 from sb3_blocks.envs.layout import GOAL_DIM, GRIPPER_GOAL_DIM, goal_dim
 
 #: A block is at its goal when its centre is within this distance (metres).
@@ -47,12 +54,30 @@ def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return blocks, goal[..., -GRIPPER_GOAL_DIM:]
 
 
+def unsupported(desired: np.ndarray, misplaced: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """Blocks ``(..., M)`` with a misplaced block beneath their goal.
+
+    Block ``j`` is beneath block ``i`` when their goals are less than :data:`BLOCK_SIZE` apart
+    in x and y and ``j``'s is lower by more than half a block.
+
+    :param desired: block goals ``(..., M, 3)``
+    :param misplaced: ``(..., M)``, whether each block is away from its goal
+    :param real: ``(..., M)``, False for padded slots
+    """
+    dxy = desired[..., :, None, :2] - desired[..., None, :, :2]  # (..., i, j, 2)
+    column = np.einsum("...k,...k->...", dxy, dxy) < BLOCK_SIZE**2
+    lower = desired[..., None, :, 2] < desired[..., :, None, 2] - 0.5 * BLOCK_SIZE  # j lower than i
+    beneath = column & lower & real[..., None, :] & real[..., :, None]
+    return np.any(beneath & misplaced[..., None, :], axis=-1)
+
+
 def _evaluate(
     achieved_goal: np.ndarray,
     desired_goal: np.ndarray,
     reward_type: str,
     distance_threshold: float,
     gripper_away: bool = True,
+    supported_only: bool = False,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Rewards and successes, computed from one pass over the distances."""
     achieved, gripper = split_goal(achieved_goal)
@@ -72,6 +97,8 @@ def _evaluate(
         return -misplaced[..., 0].astype(np.float64), success
     if reward_type not in ("Sparse", "Incremental"):
         raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
+    if supported_only and reward_type == "Incremental":
+        misplaced = misplaced | unsupported(desired, misplaced, real)
     if not gripper_away:
         if reward_type == "Sparse":
             return np.where(success, 0.0, -1.0), success
@@ -98,6 +125,7 @@ def compute_reward(
     reward_type: str,
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
+    supported_only: bool = False,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
 
@@ -106,8 +134,10 @@ def compute_reward(
     :param reward_type: ``"Sparse"``, ``"Incremental"``, ``"Block1Only"`` or ``"Dense"``
     :param distance_threshold: ``eps``, metres
     :param gripper_away: pay ``Sparse``'s and ``Incremental``'s ``+1`` (all placed, gripper away)
+    :param supported_only: ``Incremental`` counts a block only once the blocks beneath its goal
+        are placed (see the module docstring)
     """
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away)[0]
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)[0]
 
 
 def reward_and_success(
@@ -116,6 +146,7 @@ def reward_and_success(
     reward_type: str,
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
+    supported_only: bool = False,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away)
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)

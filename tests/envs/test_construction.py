@@ -114,6 +114,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         p_start_near_block=0.5,
         distance_threshold=0.04,
         gripper_away=False,
+        supported_only=True,
     )
     names = [
         "n_blocks_range",
@@ -128,6 +129,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "p_start_near_block",
         "distance_threshold",
         "gripper_away",
+        "supported_only",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

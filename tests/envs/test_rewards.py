@@ -84,6 +84,57 @@ def test_gripper_away_must_be_a_bool():
         FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", gripper_away="no")
 
 
+def test_supported_only_counts_a_tower_bottom_up():
+    tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
+    aside = np.array([1.15, 0.9, TABLE_Z])
+    d = np.concatenate([tower.ravel(), np.zeros(3)])
+    grip = (1.3, 0.95, 0.8)
+
+    def state(*moved):
+        blocks = tower.copy()
+        for i in moved:
+            blocks[i] = aside + (0.07 * i, 0.0, 0.0)
+        return np.concatenate([blocks.ravel(), grip])
+
+    # (blocks away from their goals) -> (original count, bottom-up count)
+    cases = {
+        (): (0.0, 0.0),
+        (2,): (-1.0, -1.0),  # the top missing: the two below count
+        (0,): (-1.0, -3.0),  # blocks 1 and 2 held above an empty base: neither counts
+        (1,): (-1.0, -2.0),  # block 2 above a gap: only block 0 counts
+        (0, 2): (-2.0, -3.0),
+        (0, 1, 2): (-3.0, -3.0),
+    }
+    for moved, (original, bottom_up) in cases.items():
+        a = state(*moved)
+        assert compute_reward(a, d, "Incremental", gripper_away=False) == original, moved
+        assert compute_reward(a, d, "Incremental", gripper_away=False, supported_only=True) == bottom_up, moved
+        for reward in ("Sparse", "Block1Only", "Dense"):  # only Incremental counts blocks
+            assert compute_reward(a, d, reward, supported_only=True) == compute_reward(a, d, reward), (reward, moved)
+        assert is_success(a, d) == (not moved)
+    # with the +1: a complete tower with the gripper away still pays it
+    assert compute_reward(state(), d, "Incremental", supported_only=True) == 1.0
+    # goals side by side on the table, or a goal in the air beside a block: nothing is beneath
+    row = np.array([[1.3, 0.7, TABLE_Z], [1.36, 0.7, TABLE_Z], [1.45, 0.7, TABLE_Z + 0.2]])
+    d_row = np.concatenate([row.ravel(), np.zeros(3)])
+    a_row = np.concatenate([(row + ((0.2, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))).ravel(), grip])
+    assert compute_reward(a_row, d_row, "Incremental", supported_only=True) == -1.0
+    # batched through the env, as HerReplayBuffer calls it, padded slots included
+    env = FetchBlockConstructionEnv(
+        n_blocks=3, reward_type="Incremental", gripper_away=False, supported_only=True, max_blocks=4
+    )
+    pad = np.zeros(3)
+    batch_a = np.stack([np.concatenate([state(*m)[:-3], pad, grip]) for m in cases])
+    batch_d = np.stack([np.concatenate([d[:-3], pad, pad])] * len(cases))
+    expected = [bottom_up for _, bottom_up in cases.values()]
+    np.testing.assert_array_equal(env.compute_reward(batch_a, batch_d, [{}] * len(cases)), expected)
+
+
+def test_supported_only_must_be_a_bool():
+    with pytest.raises(ValueError, match="supported_only must be True or False, got 1"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", supported_only=1)
+
+
 @pytest.mark.parametrize("reward", REWARD_TYPES)
 def test_batched_equals_per_sample_including_the_plus_one_case(reward):
     rng = np.random.default_rng(0)
