@@ -94,7 +94,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     built bottom-up: a partial stack); ``p_start_in_gripper`` (with this probability one
     block starts between the fingers); ``p_start_near_block`` (with this probability the
     gripper starts open just above a block on the table, within 2 cm of it in x and y and
-    0 to 10 cm above its centre: the states before a grasp, met early).
+    0 to 10 cm above its centre: the states before a grasp, met early).  Those two starts
+    take any free block, or with ``help_next_block`` one that can be placed next (its goal on
+    the table or on a block already at its goal; any free block when none can).
 
     **Episode End**
 
@@ -124,6 +126,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param distance_threshold: ``eps``, metres
     :param gripper_away: ``Sparse`` and ``Incremental`` pay +1 when every block is placed and
         the gripper is away (True, the original); False: 0 once every block is placed
+    :param help_next_block: in-gripper and near-block starts take a block that can be placed
+        next (False, the default: any free block)
     :param supported_only: ``Incremental`` counts a block as placed only when every block
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
     :param width: frame width (default ``render_size``)
@@ -135,7 +139,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     * v1: this implementation; same ids, layout and rewards as the original v1, with its
       bugs fixed (pickling keeps every argument, seeded RNG only, tower heights counted
       once, time limit as truncation, block velocities zeroed at reset).  Later options
-      (``p_start_*``, ``gripper_away``, ``supported_only``) default to the original behaviour.
+      (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
     """
 
     def __init__(
@@ -158,6 +162,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         camera_config: Optional[Dict[str, Any]] = None,
         gripper_away: bool = True,
         supported_only: bool = False,
+        help_next_block: bool = False,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -179,6 +184,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             camera_config,
             gripper_away,
             supported_only,
+            help_next_block,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -192,6 +198,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             ("stack_only", stack_only),
             ("gripper_away", gripper_away),
             ("supported_only", supported_only),
+            ("help_next_block", help_next_block),
         ):
             if not isinstance(setting, (bool, np.bool_)):
                 raise ValueError(f"{flag} must be True or False, got {setting!r}")
@@ -219,6 +226,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
+        self.help_next_block = bool(help_next_block)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -265,21 +273,31 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         )
         self.set_block_poses(self.goal[self.blocks_at_goal], self.blocks_at_goal)
         free = [i for i in range(n) if i not in self.blocks_at_goal]
+        helped = self._helped_blocks(free)
         in_gripper = None
-        if free and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
-            in_gripper = free.pop(int(rng.integers(len(free))))
+        if helped and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
+            in_gripper = helped[int(rng.integers(len(helped)))]
+            free.remove(in_gripper)
         xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=self.goal[self.blocks_at_goal])
         positions = np.array([[x, y, self.height_offset] for x, y in xy]).reshape(-1, 3)
         self.set_block_poses(positions, free)
         self.block_near_gripper = None
         if in_gripper is not None:
             self.grasp_block(in_gripper)
-        elif free and self.p_start_near_block > 0 and rng.uniform() < self.p_start_near_block:
-            k = int(rng.integers(len(free)))
+        elif helped and self.p_start_near_block > 0 and rng.uniform() < self.p_start_near_block:
+            block = helped[int(rng.integers(len(helped)))]
             offset = np.r_[rng.uniform(-NEAR_XY, NEAR_XY, 2), rng.uniform(0.0, NEAR_HEIGHT)]
-            self.move_gripper(positions[k] + offset)
-            self.block_near_gripper = free[k]
+            self.move_gripper(positions[free.index(block)] + offset)
+            self.block_near_gripper = block
         self.block_in_gripper = in_gripper
+
+    def _helped_blocks(self, free: List[int]) -> List[int]:
+        """The free blocks an in-gripper or near-block start may take: all of them, or with
+        ``help_next_block`` those that can be placed next (when any can)."""
+        if not self.help_next_block:
+            return list(free)
+        placeable = goal_lib.placeable_blocks(self.goal, self.height_offset, self.blocks_at_goal, free)
+        return placeable or list(free)
 
     def _reward_and_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[Any, Any]:
         """The one reward hook: rewards and successes of goals ``(..., 3M + 3)``.  Step,

@@ -223,18 +223,23 @@ def _rests_on(goals: np.ndarray, i: int, j: int, tolerance: float = 1e-6) -> boo
     )
 
 
+def placeable_blocks(
+    goals: np.ndarray, height_offset: float, placed: Sequence[int], candidates: Sequence[int]
+) -> List[int]:
+    """The ``candidates`` that can be placed now: a goal on the table, or resting on the goal
+    of a block in ``placed``."""
+    return [
+        i for i in candidates if abs(goals[i, 2] - height_offset) < 1e-6 or any(_rests_on(goals, i, j) for j in placed)
+    ]
+
+
 def choose_blocks_at_goal(rng: np.random.Generator, goals: np.ndarray, height_offset: float, count: int) -> List[int]:
     """Up to ``count`` blocks that can start at their goals, drawn at random among those that
     can be placed: a goal on the table, or on a goal already chosen.  Towers are thus built
     bottom-up (a partial stack) and no block is left in the air."""
     chosen: List[int] = []
     for _ in range(count):
-        placeable = [
-            i
-            for i in range(len(goals))
-            if i not in chosen
-            and (abs(goals[i, 2] - height_offset) < 1e-6 or any(_rests_on(goals, i, j) for j in chosen))
-        ]
+        placeable = placeable_blocks(goals, height_offset, chosen, [i for i in range(len(goals)) if i not in chosen])
         if not placeable:
             break
         chosen.append(placeable[int(rng.integers(len(placeable)))])

@@ -115,6 +115,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         distance_threshold=0.04,
         gripper_away=False,
         supported_only=True,
+        help_next_block=True,
     )
     names = [
         "n_blocks_range",
@@ -130,6 +131,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "distance_threshold",
         "gripper_away",
         "supported_only",
+        "help_next_block",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

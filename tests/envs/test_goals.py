@@ -205,3 +205,37 @@ def test_start_near_block_puts_the_open_gripper_just_above_a_block():
         b, _ = off.reset(seed=seed)
         np.testing.assert_array_equal(a["observation"], b["observation"])
         assert off.block_near_gripper is None
+
+
+def test_help_next_block_helps_with_the_block_the_tower_needs_next():
+    def helped(**kwargs):
+        """{(blocks at goal, block in the gripper or under it)} over 40 resets."""
+        env = FetchBlockConstructionEnv(n_blocks=3, case="Singletower", stack_only=True, **kwargs)
+        seen = set()
+        for seed in range(40):
+            env.reset(seed=seed)
+            block = env.block_in_gripper if env.block_in_gripper is not None else env.block_near_gripper
+            assert block is not None and block not in env.blocks_at_goal
+            seen.add((len(env.blocks_at_goal), block))
+        return seen
+
+    for start in ({"p_start_in_gripper": 1.0}, {"p_start_near_block": 1.0}):
+        # with nothing placed the next block is the base (block 0); with k placed, block k
+        assert helped(help_next_block=True, **start) == {(0, 0)}
+        assert helped(help_next_block=True, p_start_at_goal=1.0, **start) == {(1, 1), (2, 2)}
+        # the default takes any free block
+        assert {block for _, block in helped(**start)} == {0, 1, 2}
+    # goals on the table only (stack False, the last block's goal maybe in the air): any free block
+    flat = FetchBlockConstructionEnv(n_blocks=3, stack_only=False, p_start_in_gripper=1.0, help_next_block=True)
+    held = set()
+    for seed in range(30):
+        flat.reset(seed=seed)
+        held.add(flat.block_in_gripper)
+    assert held == {0, 1, 2}
+    # off, resets are draw for draw the usual ones
+    plain = FetchBlockConstructionEnv(n_blocks=3, p_start_in_gripper=0.3, p_start_near_block=0.4)
+    off = FetchBlockConstructionEnv(n_blocks=3, p_start_in_gripper=0.3, p_start_near_block=0.4, help_next_block=False)
+    for seed in range(5):
+        np.testing.assert_array_equal(plain.reset(seed=seed)[0]["observation"], off.reset(seed=seed)[0]["observation"])
+    with pytest.raises(ValueError, match="help_next_block must be True or False"):
+        FetchBlockConstructionEnv(n_blocks=2, help_next_block="yes")
