@@ -12,7 +12,8 @@ Without ``--env`` or ``--curriculum`` it runs the curriculum of Azize 2021 (sect
 Config files are found in this order: the path given with ``-conf`` / ``--curriculum``, the
 checkout's top-level ``hyperparams/``, then the copy installed with the package.  At the
 default ``--verbose 1`` a status line (steps, steps/s, episodes, rolling training success,
-stage, ETA) is printed every ``--progress-interval`` seconds.  Model zips, replay buffers and
+stage, ETA) is printed every ``--progress-interval`` seconds.  Ctrl-C ends a run with a
+checkpoint and ``model.zip`` at the step it reached (exit code 130).  Model zips, replay buffers and
 checkpoints are pickles, and hyperparameter files are evaluated as Python: use only files
 you trust.
 """
@@ -129,7 +130,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     args = parser().parse_args(argv)
-    from sb3_blocks.training import CheckpointError, ConfigError, TrainArgs, train
+    from sb3_blocks.training import CheckpointError, ConfigError, TrainArgs, make_trainer
     from sb3_blocks.training.config import parse_overrides
 
     try:
@@ -143,7 +144,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         values["hyperparams"] = parse_overrides(args.hyperparams)
         values["env_kwargs"] = parse_overrides(args.env_kwargs, "env kwarg")
         train_args = TrainArgs(**values)
-        train(train_args)
+        trainer = make_trainer(train_args)
+        trainer.run()
+        if trainer.interrupted:
+            return 130  # the shell's code for a run ended by SIGINT; its checkpoint is complete
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

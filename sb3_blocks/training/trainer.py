@@ -234,6 +234,9 @@ class Trainer:
         #: run (e.g. an Optuna pruner).  See :attr:`stopped_by_callback`.
         self.callback_after_eval: Optional[BaseCallback] = None
         self.stopped_by_callback = False
+        #: True when Ctrl-C (``KeyboardInterrupt``) ended the run; the run then still writes a
+        #: checkpoint and ``model.zip`` at the step it reached, as a finished one does.
+        self.interrupted = False
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None
         self.eval_env: Optional[VecEnv] = None
@@ -458,9 +461,14 @@ class Trainer:
                 remaining = self.total_timesteps - self.model.num_timesteps
                 callback = self.stage_callback()
                 callbacks: BaseCallback = callback if status is None else CallbackList([callback, status])
-                self.model.learn(
-                    remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
-                )
+                try:
+                    self.model.learn(
+                        remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
+                    )
+                except KeyboardInterrupt:
+                    self.interrupted = True
+                    self._log(f"interrupted at step {self.model.num_timesteps}: saving a checkpoint and model.zip")
+                    break
                 self.stopped_by_callback = callback.stopped_by_callback
                 if not callback.advance or not self._advance():
                     break
@@ -468,7 +476,7 @@ class Trainer:
             tmp = self.run_dir / ".model.tmp.zip"
             self.model.save(tmp)
             os.replace(tmp, self.run_dir / "model.zip")
-            if self.args.save_video and self.history[self.stage]["completed_at_step"] is None:
+            if self.args.save_video and not self.interrupted and self.history[self.stage]["completed_at_step"] is None:
                 self.save_video()
         finally:
             self.close()
@@ -723,7 +731,11 @@ def resume(args: TrainArgs) -> Trainer:
     return trainer
 
 
+def make_trainer(args: TrainArgs) -> Trainer:
+    """The trainer of a new run, or of the run ``args.resume`` names (not yet started)."""
+    return resume(args) if args.resume else start(args)
+
+
 def train(args: TrainArgs) -> Path:
     """Run (or resume) a training run; returns its folder."""
-    trainer = resume(args) if args.resume else start(args)
-    return trainer.run()
+    return make_trainer(args).run()

@@ -502,3 +502,33 @@ def test_a_callback_after_eval_sees_each_evaluation_and_can_end_the_run(tmp_path
     assert trainer.model.num_timesteps == 200
     history = yaml.safe_load((run / "stage_history.json").read_text())[0]["evaluations"]
     assert [(e["step"], e["success_rate"]) for e in history] == stop.seen  # recorded before the callback ran
+
+
+def test_ctrl_c_saves_a_checkpoint_and_model_at_the_step_reached_then_resume(tmp_path):
+    conf = write_conf(tmp_path, n_timesteps=5000)
+    cmd = [sys.executable, "-m", "sb3_blocks.train", "--env", ENV1, "-conf", str(conf), "-f", str(tmp_path / "logs")]
+    cmd += ["--save-freq", "200", "--eval-freq", "100000", "--verbose", "1", "--progress-interval", "1000"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    run = None
+    while time.time() < deadline and run is None:
+        runs = list((tmp_path / "logs" / "sac").glob("*_1"))
+        if runs and ckpt.latest_checkpoint(runs[0]) is not None:
+            run = runs[0]
+        assert process.poll() is None, process.stderr.read()
+        time.sleep(0.2)
+    assert run is not None, "no checkpoint within the deadline"
+    time.sleep(1.0)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr, stderr
+    latest = ckpt.latest_checkpoint(run)
+    step = ckpt.read_manifest(latest)["num_timesteps"]
+    assert 200 <= step < 5000, step
+    assert f"interrupted at step {step}" in stdout
+    model = SAC.load(run / "model.zip", env=make(1, reward_type="Incremental"))
+    assert model.num_timesteps == step  # model.zip and the checkpoint are the same step
+    assert main(["--resume", str(run), "-n", "100", "--verbose", "0"]) == 0
+    assert SAC.load(run / "model.zip", env=make(1, reward_type="Incremental")).num_timesteps == step + 100
