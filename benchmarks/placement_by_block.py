@@ -1,0 +1,84 @@
+"""Where each block ends up, and where the gripper goes, on fresh episodes of a model.
+
+Success alone does not say which step of a tower fails.  This runs a model (deterministic)
+on ``--episodes`` fresh episodes of an env (reset seeds ``--seed``, ``--seed + 1``, ...) and
+prints the share of episodes in which
+
+* ``start0``: block 0 starts within 5 cm of its goal (the standard start's random layout),
+* ``ever0`` / ``end0``: block 0 is at its goal at some step / at the last step,
+* ``end1``: block 1 is at its goal at the last step (with block 0 away from its own, a
+  block held in the air above an empty base),
+* ``lift0``: block 0 is lifted more than 2.5 cm above the table at some step,
+* ``success``: every block is at its goal at the last step,
+
+and the mean closest and final distance of the gripper to block 0 (metres)::
+
+    E2=FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    python benchmarks/placement_by_block.py MODEL_ZIP --env $E2 --episodes 100 \\
+        [--env-kwargs p_start_in_gripper:1.0 help_next_block:True]
+
+The model zip is a pickle: only for models you trust.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Dict, List, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import sb3_blocks  # noqa: F401  (registers the envs)
+from sb3_blocks.envs.rewards import DISTANCE_THRESHOLD, split_goal
+from sb3_blocks.evaluation.suite import load_model, policy_for
+from sb3_blocks.training.config import parse_overrides
+
+LIFTED = 0.025  # metres above the resting height
+
+
+def placement(model_path: str, env_id: str, episodes: int, seed: int, env_kwargs: Dict) -> Dict[str, float]:
+    """The shares and distances of the module docstring, over ``episodes`` episodes."""
+    env = gym.make(env_id, **env_kwargs)
+    policy = policy_for(load_model(model_path), env.observation_space)
+    rows: List[List[float]] = []
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        n = int(info.get("n_blocks", 0)) or split_goal(obs["desired_goal"])[0].shape[0]
+        goals = split_goal(obs["desired_goal"])[0][:n]
+        blocks = split_goal(obs["achieved_goal"])[0][:n]
+        rest = env.unwrapped.height_offset
+        start0 = float(np.linalg.norm(blocks[0] - goals[0]) < DISTANCE_THRESHOLD)
+        ever0, lift0, closest = 0.0, 0.0, np.inf
+        done = False
+        while not done:
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            blocks, gripper = split_goal(obs["achieved_goal"])
+            at_goal = np.linalg.norm(blocks[:n] - goals, axis=-1) < DISTANCE_THRESHOLD
+            ever0 = max(ever0, float(at_goal[0]))
+            lift0 = max(lift0, float(blocks[0, 2] > rest + LIFTED))
+            closest = min(closest, float(np.linalg.norm(gripper - blocks[0])))
+        end1 = float(at_goal[1]) if n > 1 else 0.0
+        final = float(np.linalg.norm(gripper - blocks[0]))
+        rows.append([start0, ever0, float(at_goal[0]), end1, lift0, closest, final, float(info["is_success"])])
+    names = ["start0", "ever0", "end0", "end1", "lift0", "closest_gripper_to_block0", "final_gripper_to_block0"]
+    return dict(zip(names + ["success"], np.mean(rows, axis=0).tolist()))
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("model", help="a model zip")
+    parser.add_argument("--env", required=True, help="env id")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode")
+    parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    result = placement(args.model, args.env, args.episodes, args.seed, parse_overrides(args.env_kwargs, "env kwarg"))
+    print("  ".join(f"{key}={value:.2f}" for key, value in result.items()))
+
+
+if __name__ == "__main__":
+    main()
