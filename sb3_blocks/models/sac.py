@@ -22,6 +22,14 @@ SB3's step to float tolerance (``tests/models/test_sac.py``).  The critics' ``.g
 step differ (they hold the critic loss's gradient instead of the unused actor-loss one);
 nothing reads them.  ``model.fast_train = False`` runs SB3's own ``SAC.train``.
 
+**Critic warm-up** (``critic_warmup_steps``, default 0: off, SB3's step).  For the first
+``critic_warmup_steps`` updates of a model (counted by ``_n_updates``, which a run started
+from saved weights resets to 0 and ``--resume`` restores) only the critics learn: the actor
+and the entropy coefficient keep their values, so the replay buffer fills with the loaded
+policy's behaviour and the critics evaluate it before the actor follows their gradient.  It
+is meant for a model moved to a new task (e.g. a one-block policy put among two blocks),
+whose critics give the actor a wrong gradient on the new inputs at first.
+
 Usage::
 
     from sb3_blocks.models import GraphSAC
@@ -37,7 +45,7 @@ not modified.  Models saved by ``GraphSAC`` load with ``SAC.load`` and the other
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import ClassVar, Dict, Iterator, Sequence, Type
+from typing import Any, ClassVar, Dict, Iterator, Sequence, Type
 
 import numpy as np
 import torch
@@ -86,10 +94,15 @@ class GraphSAC(SAC):
     """SB3's SAC with the leaner gradient step described in the module docstring, and the
     short policy name ``"GraphPolicy"`` for :class:`~sb3_blocks.models.GraphSACPolicy`.
 
-    Takes exactly the arguments of :class:`stable_baselines3.SAC` (its ``__init__`` is SB3's).
+    Takes the arguments of :class:`stable_baselines3.SAC`, and one more.
     ``GraphSAC("GraphPolicy", env, ...)`` builds the same model as
     ``SAC(GraphSACPolicy, env, ...)``.
 
+    :param args: positional arguments of :class:`stable_baselines3.SAC`
+    :param critic_warmup_steps: number of first updates (``_n_updates`` below it) in which
+        only the critics are trained (see the module docstring); 0 (the default) is SB3's SAC
+    :param kwargs: keyword arguments of :class:`stable_baselines3.SAC`
+    :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer
     :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
         to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
     """
@@ -100,6 +113,14 @@ class GraphSAC(SAC):
     }
     fast_train: bool = True
 
+    def __init__(self, *args: Any, critic_warmup_steps: int = 0, **kwargs: Any) -> None:
+        if isinstance(critic_warmup_steps, bool) or not isinstance(critic_warmup_steps, (int, np.integer)):
+            raise ValueError(f"critic_warmup_steps must be an integer >= 0, got {critic_warmup_steps!r}")
+        if critic_warmup_steps < 0:
+            raise ValueError(f"critic_warmup_steps must be >= 0 (0 turns the warm-up off), got {critic_warmup_steps}")
+        self.critic_warmup_steps = int(critic_warmup_steps)
+        super().__init__(*args, **kwargs)
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """``gradient_steps`` SAC updates on batches of ``batch_size`` replayed transitions:
         SB3's ``SAC.train``, computed as the module docstring says.
@@ -107,7 +128,13 @@ class GraphSAC(SAC):
         :param gradient_steps: number of updates
         :param batch_size: transitions per update
         """
+        warmup = getattr(self, "critic_warmup_steps", 0)  # models saved before the option: 0
         if not self.fast_train:
+            if self._n_updates < warmup:
+                raise ValueError(
+                    f"critic_warmup_steps={warmup} needs GraphSAC's own step: set model.fast_train = True"
+                    " (SB3's SAC.train always updates the actor)"
+                )
             super().train(gradient_steps, batch_size)
             return
         assert self.replay_buffer is not None, "train() needs a replay buffer (call learn() or _setup_model())"
@@ -127,16 +154,19 @@ class GraphSAC(SAC):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             if self.use_sde:
                 self.actor.reset_noise()
+            learn_actor = self._n_updates + gradient_step >= warmup
 
-            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
-            log_prob = log_prob.reshape(-1, 1)
+            if learn_actor:
+                actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+                log_prob = log_prob.reshape(-1, 1)
 
             ent_coef_loss = None
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 ent_coef = torch.exp(self.log_ent_coef.detach())
-                assert isinstance(self.target_entropy, float)
-                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-                ent_coef_losses.append(ent_coef_loss.item())
+                if learn_actor:  # in the warm-up the coefficient keeps its value
+                    assert isinstance(self.target_entropy, float)
+                    ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                    ent_coef_losses.append(ent_coef_loss.item())
             else:
                 ent_coef = self.ent_coef_tensor
             ent_coefs.append(ent_coef.item())
@@ -161,14 +191,10 @@ class GraphSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            with frozen(critic_params):
-                q_values_pi = torch.cat(self.critic(replay_data.observations, actions_pi), dim=1)
-            min_qf_pi, _ = torch.min(q_values_pi, dim=1, keepdim=True)
-            actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
-            actor_losses.append(actor_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
+            if learn_actor:
+                actor_losses.append(
+                    self._actor_step(replay_data.observations, actions_pi, log_prob, ent_coef, critic_params)
+                )
 
             if gradient_step % self.target_update_interval == 0:
                 foreach_polyak_update(critic_params, target_params, self.tau)
@@ -177,10 +203,26 @@ class GraphSAC(SAC):
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", np.mean(ent_coefs))
-        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        if actor_losses:  # none in the warm-up
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if len(ent_coef_losses) > 0:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+
+    def _actor_step(
+        self, observations: Any, actions_pi: Tensor, log_prob: Tensor, ent_coef: Tensor, critic_params: Sequence[Tensor]
+    ) -> float:
+        r"""One actor update, :math:`\alpha \log\pi(a|s) - \min_j Q_j(s, a)` with
+        :math:`a \sim \pi(s)`, differentiated with respect to the action only (the critics
+        are frozen while it is recorded); returns the loss."""
+        with frozen(critic_params):
+            q_values_pi = torch.cat(self.critic(observations, actions_pi), dim=1)
+        min_qf_pi, _ = torch.min(q_values_pi, dim=1, keepdim=True)
+        actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        return actor_loss.item()
 
 
 __all__ = ["GraphSAC", "foreach_polyak_update", "frozen"]

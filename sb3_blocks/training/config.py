@@ -136,7 +136,17 @@ def select_entry(data: Mapping[str, Mapping[str, Any]], env_id: str, path: str =
 
 
 def valid_keys(algo_class: Type[BaseAlgorithm]) -> Iterable[str]:
-    params = inspect.signature(algo_class.__init__).parameters
+    """The config keys ``algo_class`` accepts: its constructor's named arguments, and those of
+    the base classes it forwards ``**kwargs`` to (e.g. ``GraphSAC``'s own plus SAC's), and
+    the :data:`META_KEYS`; not the command-line flags."""
+    params: set = set()
+    for cls in algo_class.__mro__:
+        if "__init__" not in vars(cls):
+            continue
+        signature = inspect.signature(vars(cls)["__init__"]).parameters
+        params |= {name for name, p in signature.items() if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+        if not any(p.kind == p.VAR_KEYWORD for p in signature.values()):
+            break
     # seed, device, verbose and tensorboard_log are command-line flags, not config entries
     excluded = {"self", "policy", "env", "kwargs", "_init_setup_model", "seed", "device", "verbose", "tensorboard_log"}
     return sorted(set(params) - excluded | set(META_KEYS))

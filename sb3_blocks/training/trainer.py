@@ -6,7 +6,7 @@ with a :class:`TrainArgs` too.  A run folder holds::
     config.yml            resolved configuration (file, then overrides), never rewritten
     stage_history.json    step at which each stage began / ended, every evaluation
     monitor/<step>_stage<k>/<rank>.monitor.csv   episodes (with is_success)
-    logs/                 SB3 scalars (progress.csv, tensorboard events)
+    logs/                 SB3 scalars (progress.csv, kept across --resume; tensorboard events)
     checkpoints/step_*/   full state (see sb3_blocks.training.checkpoint)
     best_model.zip        best evaluation so far (highest success rate, then return)
     model.zip             the final model
@@ -27,7 +27,6 @@ import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
@@ -49,6 +48,7 @@ from sb3_blocks.training.config import (
     with_network,
 )
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
+from sb3_blocks.training.logs import run_logger
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 
 #: The folder of the default config files: a checkout's top-level ``hyperparams/``, else
@@ -287,12 +287,14 @@ class Trainer:
             policy, env, seed=self.args.seed, device=self.args.device, verbose=max(0, self.args.verbose - 1), **kwargs
         )
 
-    def set_logger(self) -> None:
+    def set_logger(self, resumed_at: Optional[int] = None) -> None:
+        """Give the model its logger (``progress.csv`` and tensorboard in ``logs/``); a
+        resumed run passes the checkpoint's step, so that ``progress.csv`` keeps its rows."""
         formats = ["csv", "tensorboard"]
         if self.args.verbose >= 2:
             formats.append("stdout")
         folder = self.args.tensorboard_log or str(self.run_dir / "logs")
-        self.model.set_logger(configure(folder, formats))
+        self.model.set_logger(run_logger(folder, formats, resumed_at))
 
     # ----------------------------------------------------------- run state
     def state(self) -> Dict[str, Any]:
@@ -726,7 +728,7 @@ def resume(args: TrainArgs) -> Trainer:
     trainer.model = model
     trainer.env = env
     trainer.eval_env = trainer.make_eval_env()
-    trainer.set_logger()
+    trainer.set_logger(resumed_at=model.num_timesteps)
     trainer._log(f"resumed {run_dir} at step {model.num_timesteps} (stage {trainer.stage}), budget {total}")
     return trainer
 

@@ -111,13 +111,62 @@ def test_fast_train_false_runs_sb3s_step(monkeypatch):
     assert calls == [(2, 16)] and model._n_updates == 1
 
 
+def _params(module):
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def _changed(before, module):
+    """Names of the state entries of ``module`` that differ from ``before``."""
+    return {k for k, v in module.state_dict().items() if not torch.equal(v, before[k])}
+
+
+def test_critic_warmup_trains_only_the_critics_then_the_actor_too(tmp_path):
+    model = _her_model(cls=GraphSAC, policy="GraphPolicy", learning_starts=10_000, critic_warmup_steps=5)
+    model.learn(150)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    actor, critic, alpha = _params(model.actor), _params(model.critic), model.log_ent_coef.detach().clone()
+    model.train(3, 32)
+    assert _changed(actor, model.actor) == set(), "the actor moved during the critic warm-up"
+    assert torch.equal(model.log_ent_coef, alpha), "the entropy coefficient moved during the warm-up"
+    assert model.actor.optimizer.state_dict()["state"] == {}
+    assert {k for k in _changed(critic, model.critic) if "weight" in k}, "the critics did not learn in the warm-up"
+    logged = dict(model.logger.name_to_value)
+    assert "train/actor_loss" not in logged and "train/ent_coef_loss" not in logged
+    assert logged["train/n_updates"] == 3 and "train/critic_loss" in logged
+
+    # Saved inside the warm-up, the loaded model goes on counting from update 3.
+    model.save(tmp_path / "warm")
+    loaded = GraphSAC.load(tmp_path / "warm", env=model.get_env())
+    assert loaded.critic_warmup_steps == 5 and loaded._n_updates == 3
+    loaded.replay_buffer = model.replay_buffer
+    loaded.set_logger(Logger(folder=None, output_formats=[]))
+    loaded.train(2, 32)  # updates 3 and 4: still the warm-up
+    assert _changed(actor, loaded.actor) == set()
+    loaded.train(1, 32)  # update 5: the actor and the coefficient learn
+    assert {k for k in _changed(actor, loaded.actor) if "weight" in k}
+    assert not torch.equal(loaded.log_ent_coef, alpha)
+    assert "train/actor_loss" in loaded.logger.name_to_value
+
+
+def test_critic_warmup_rejects_bad_values_and_sb3s_step():
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="critic_warmup_steps must be"):
+            _her_model(cls=GraphSAC, policy="GraphPolicy", critic_warmup_steps=bad)
+    model = _her_model(cls=GraphSAC, policy="GraphPolicy", learning_starts=10_000, critic_warmup_steps=2)
+    model.learn(120)
+    model.fast_train = False
+    with pytest.raises(ValueError, match="needs GraphSAC's own step"):
+        model.train(1, 16)
+
+
 def test_the_cli_trains_with_graph_sac():
     from sb3_blocks.models.algorithms import algorithms
     from sb3_blocks.training.config import valid_keys
 
     assert algorithms()["sac"] is GraphSAC
-    # GraphSAC takes SAC's arguments: the config checker sees the same keys.
-    assert list(valid_keys(GraphSAC)) == list(valid_keys(SAC))
+    # GraphSAC takes SAC's arguments and critic_warmup_steps: the config checker sees them all.
+    assert set(valid_keys(GraphSAC)) == set(valid_keys(SAC)) | {"critic_warmup_steps"}
+    assert "learning_starts" in valid_keys(GraphSAC)
 
 
 def test_frozen_restores_flags_and_records_no_parameter_gradient():

@@ -190,6 +190,30 @@ def test_resume_continues_num_timesteps_alpha_and_buffer(tmp_path):
     assert ckpt.latest_checkpoint(run).name == "step_000000000450"
 
 
+def _logged_steps(run):
+    with open(run / "logs" / "progress.csv", newline="") as file:
+        return [int(float(row["time/total_timesteps"])) for row in csv.DictReader(file)]
+
+
+def test_resume_keeps_progress_csv_up_to_the_checkpoint_and_appends(tmp_path):
+    assert main(cli_args(tmp_path, "--env", ENV1, "-n", "300", "--eval-freq", "1000")) == 0
+    run = only_run(tmp_path)
+    assert _logged_steps(run) == [200]  # SB3 logs every 4 episodes of 50 steps
+    # A row logged after the checkpoint (as by a run killed later) describes steps the
+    # resumed run takes again: it is dropped; the earlier rows are kept.
+    progress = run / "logs" / "progress.csv"
+    first_row = progress.read_text().splitlines()[1].split(",")
+    header = progress.read_text().splitlines()[0].split(",")
+    first_row[header.index("time/total_timesteps")] = "350"
+    progress.write_text(progress.read_text() + ",".join(first_row) + "\n")
+    assert main(["--resume", str(run), "-n", "300", "--verbose", "0"]) == 0
+    assert _logged_steps(run) == [200, 400, 600]
+    assert not (run / "logs" / "progress.csv.bak").exists()
+    with open(progress, newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert rows[0]["train/n_updates"] and rows[-1]["train/critic_loss"]
+
+
 def test_sigkill_mid_run_then_resume(tmp_path):
     conf = write_conf(tmp_path, n_timesteps=2000)
     cmd = [
