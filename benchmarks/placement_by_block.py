@@ -15,7 +15,12 @@ and the mean closest and final distance of the gripper to block 0 (metres)::
 
     E2=FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     python benchmarks/placement_by_block.py MODEL_ZIP --env $E2 --episodes 100 \\
-        [--env-kwargs p_start_in_gripper:1.0 help_next_block:True]
+        [--env-kwargs p_start_in_gripper:1.0 help_next_block:True] [--actor-pool-node 0]
+
+``--actor-pool-node K`` is a diagnostic: the actor's attention pooling returns node K's
+embedding instead of its weighted sum (as if the policy looked at block K alone, the others
+still sending messages in the graph rounds), to tell a pooling that looks at the wrong block
+from a network that cannot act on the right one.
 
 The model zip is a pickle: only for models you trust.
 """
@@ -37,10 +42,30 @@ from sb3_blocks.training.config import parse_overrides
 LIFTED = 0.025  # metres above the resting height
 
 
-def placement(model_path: str, env_id: str, episodes: int, seed: int, env_kwargs: Dict) -> Dict[str, float]:
-    """The shares and distances of the module docstring, over ``episodes`` episodes."""
+def pool_on_node(pool: torch.nn.Module, node: int) -> None:
+    """Make the attention pooling module ``pool`` return its value projection of node
+    ``node`` alone (this instance only)."""
+    if getattr(pool, "value", None) is None:
+        raise SystemExit("--actor-pool-node needs the actor's attention pooling")
+
+    def forward(h: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+        h = h.unsqueeze(0) if h.dim() == 3 else h  # (K, B, N, F)
+        if not 0 <= node < h.shape[2]:
+            raise SystemExit(f"--actor-pool-node {node}: the graph has {h.shape[2]} nodes")
+        return pool.value(h[:, :, node])
+
+    pool.forward = forward  # type: ignore[method-assign]
+
+
+def placement(
+    model_path: str, env_id: str, episodes: int, seed: int, env_kwargs: Dict, pool_node: Optional[int] = None
+) -> Dict[str, float]:
+    """The shares and distances of the module docstring, over ``episodes`` episodes
+    (``pool_node``: see ``--actor-pool-node``)."""
     env = gym.make(env_id, **env_kwargs)
     policy = policy_for(load_model(model_path), env.observation_space)
+    if pool_node is not None:
+        pool_on_node(policy.actor.features_extractor.gnn.pool, pool_node)
     rows: List[List[float]] = []
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
@@ -74,9 +99,11 @@ def main(argv: Optional[List[str]] = None) -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode")
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
+    parser.add_argument("--actor-pool-node", type=int, default=None, metavar="K", help="diagnostic, see above")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    result = placement(args.model, args.env, args.episodes, args.seed, parse_overrides(args.env_kwargs, "env kwarg"))
+    env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
+    result = placement(args.model, args.env, args.episodes, args.seed, env_kwargs, args.actor_pool_node)
     print("  ".join(f"{key}={value:.2f}" for key, value in result.items()))
 
 

@@ -7,7 +7,10 @@ embeddings that reach the actor's pooling and the pooling's softmax weights, and
   ``max_ij |h_i - h_j| / mean_i |h_i|`` (0: every node carries the same vector, the pooling
   and the policy cannot tell the blocks apart);
 * the pooling weight of the blocks that are not at their goals (``0.5`` for two blocks
-  means no preference).
+  means no preference);
+* the pooling weight of the blocks that can be placed next (free, with a goal on the table
+  or on a placed block; block 0 at the standard start of a tower), where those are some but
+  not all of the blocks.
 
 Usage (BENCHMARKS.md, issue 13)::
 
@@ -26,6 +29,7 @@ import numpy as np
 import torch
 
 import sb3_blocks  # noqa: F401  (registers the environments)
+from sb3_blocks.envs.goals import placeable_blocks
 from sb3_blocks.evaluation import load_model, policy_for
 from sb3_blocks.models.graph import BLOCK_DIM, GOAL_DIM, ROBOT_DIM
 
@@ -37,7 +41,7 @@ def probe(model_path: str, env_id: str, episodes: int, seed: int) -> dict:
     :param env_id: a FetchBlockConstruction id with at least two blocks
     :param episodes: number of resets
     :param seed: seed of the first reset
-    :return: ``{"spread": [...], "free_weight": [...]}`` per reset
+    :return: ``{"spread": [...], "free_weight": [...], "next_weight": [...]}`` per reset
     """
     model = load_model(model_path)
     env = gym.make(env_id)
@@ -47,7 +51,8 @@ def probe(model_path: str, env_id: str, episodes: int, seed: int) -> dict:
         raise SystemExit(f"{model_path}: the actor has no attention pooling to probe")
     seen: List[torch.Tensor] = []
     handle = gnn.pool.register_forward_pre_hook(lambda _m, args: seen.append(args[0].detach()))
-    spread, free_weight = [], []
+    spread, free_weight, next_weight = [], [], []
+    height_offset = env.unwrapped.height_offset
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
         n = (obs["observation"].shape[0] - ROBOT_DIM) // BLOCK_DIM
@@ -65,8 +70,12 @@ def probe(model_path: str, env_id: str, episodes: int, seed: int) -> dict:
         free = np.linalg.norm(blocks - goals, axis=1) >= 0.05
         if free.any() and not free.all():
             free_weight.append(float(beta[free].sum()))
+        placed = [i for i in range(n) if not free[i]]
+        following = placeable_blocks(goals, height_offset, placed, [i for i in range(n) if free[i]])
+        if 0 < len(following) < n:
+            next_weight.append(float(beta[following].sum()))
     handle.remove()
-    return {"spread": spread, "free_weight": free_weight}
+    return {"spread": spread, "free_weight": free_weight, "next_weight": next_weight}
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -85,6 +94,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(
             f"pooling weight of the blocks not at their goals: mean {w.mean():.3f} "
             f"(min {w.min():.3f}, max {w.max():.3f})"
+        )
+    if result["next_weight"]:
+        w = np.array(result["next_weight"])
+        print(
+            f"pooling weight of the blocks that can be placed next: mean {w.mean():.3f} "
+            f"(min {w.min():.3f}, max {w.max():.3f}, {len(w)} resets)"
         )
     return 0
 
