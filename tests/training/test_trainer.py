@@ -533,7 +533,17 @@ def test_ctrl_c_saves_a_checkpoint_and_model_at_the_step_reached_then_resume(tmp
     cmd = [sys.executable, "-m", "sb3_blocks.train", "--env", ENV1, "-conf", str(conf), "-f", str(tmp_path / "logs")]
     cmd += ["--save-freq", "200", "--eval-freq", "100000", "--verbose", "1", "--progress-interval", "1000"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    process = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # As a terminal's Ctrl-C would find it, even when pytest runs where SIGINT is ignored (a
+    # background job of a non-interactive shell): a child inherits the ignored disposition.
+    process = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 240
     run = None
     while time.time() < deadline and run is None:
