@@ -128,7 +128,7 @@ class GraphSAC(SAC):
         :param gradient_steps: number of updates
         :param batch_size: transitions per update
         """
-        warmup = getattr(self, "critic_warmup_steps", 0)  # models saved before the option: 0
+        warmup = self.critic_warmup_steps  # set by __init__, which SB3's load runs too
         if not self.fast_train:
             if self._n_updates < warmup:
                 raise ValueError(
