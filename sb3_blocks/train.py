@@ -108,6 +108,14 @@ def parser() -> argparse.ArgumentParser:
         "first_stage (an existing path wins)",
     )
     p.add_argument(
+        "--replay-buffer",
+        default=None,
+        metavar="PATH",
+        help="start a new run with this replay buffer: a replay_buffer.pkl, a checkpoint folder or a run "
+        "folder (its latest checkpoint); its spaces must be the first stage's, and HER relabels it with "
+        "this run's reward",
+    )
+    p.add_argument(
         "--start-stage",
         type=int,
         default=0,

@@ -25,8 +25,11 @@ from typing import Any, Dict, List, Optional, Tuple, Type
 
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
@@ -96,6 +99,12 @@ class TrainArgs:
         :func:`sb3_blocks.pretrained_models`), whose policy, optimizers and alpha the new run
         starts from (rl-zoo3's ``-i``); its replay buffer and step count are not taken over:
         the run counts its own steps from 0.  A model zip is a pickle: load only trusted ones
+    :param replay_buffer: a replay buffer the new run starts with (rl-zoo3's ``-i`` loads the
+        ``replay_buffer.pkl`` beside the agent; here it is asked for): a ``replay_buffer.pkl``, a
+        checkpoint folder, or a run folder (its latest complete checkpoint).  Its observation and
+        action spaces must be the first stage's, and a HER buffer relabels its stored episodes
+        with this run's reward; its unfinished last episode is ended there.  Not with ``resume``,
+        which loads the run's own buffer.  A pickle: load only trusted ones
     :param start_stage: index of the curriculum stage the run begins with (the earlier ones
         are recorded as skipped in the stage history)
     :param save_video: write an mp4 of the deterministic policy at each stage end
@@ -124,6 +133,7 @@ class TrainArgs:
     curriculum: Optional[str] = None
     resume: Optional[str] = None
     trained_agent: Optional[str] = None
+    replay_buffer: Optional[str] = None
     start_stage: int = 0
     save_video: bool = False
     verbose: int = 1
@@ -582,6 +592,68 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     model.num_timesteps = model._n_updates = model._episode_num = 0
 
 
+def _replay_buffer_path(path: Optional[str]) -> Optional[Path]:
+    """The buffer file of ``--replay-buffer``: a file, a checkpoint folder's buffer, or the
+    buffer of a run folder's latest complete checkpoint.
+
+    :param path: the ``--replay-buffer`` argument, or None
+    :raises ConfigError: when no buffer file is found there
+    """
+    if path is None:
+        return None
+    given = Path(path)
+    if given.is_file():
+        return given
+    if (given / ckpt.BUFFER_FILE).is_file():
+        ckpt.read_manifest(given)  # a checkpoint folder: its files must match its manifest
+        return given / ckpt.BUFFER_FILE
+    latest = ckpt.latest_checkpoint(given) if given.is_dir() else None
+    if latest is not None and (latest / ckpt.BUFFER_FILE).is_file():
+        return latest / ckpt.BUFFER_FILE
+    raise ConfigError(
+        f"replay buffer not found: {path} (give a {ckpt.BUFFER_FILE}, a checkpoint folder or a run folder "
+        "with a complete checkpoint)"
+    )
+
+
+def load_buffer(model: BaseAlgorithm, path: Path) -> None:
+    """Give ``model`` the replay buffer saved at ``path``, checked against its spaces.  A HER
+    buffer samples its rewards from ``model``'s env from now on, and its unfinished last
+    episode is marked as ended where it stops (SB3's ``truncate_last_trajectory``).
+
+    Security: the buffer file is a pickle, and loading it runs the code it holds.
+
+    :param model: an off-policy model
+    :param path: the buffer file
+    :raises ConfigError: when the file is no replay buffer, or is one of other spaces or class
+    """
+    if not isinstance(model, OffPolicyAlgorithm):
+        raise ConfigError(f"--replay-buffer needs an off-policy algorithm, not {type(model).__name__}")
+    try:
+        buffer = load_from_pkl(path)
+    except Exception as error:
+        raise ConfigError(f"cannot load replay buffer {path}: {type(error).__name__}: {error}") from error
+    expected = model.replay_buffer_class
+    if not isinstance(buffer, ReplayBuffer) or (expected is not None and not isinstance(buffer, expected)):
+        name = expected.__name__ if expected is not None else "a ReplayBuffer"
+        raise ConfigError(f"{path} holds a {type(buffer).__name__}, but this run's replay buffer class is {name}")
+    for what in ("observation_space", "action_space"):
+        if getattr(buffer, what) != getattr(model, what):
+            raise ConfigError(
+                f"replay buffer {path} does not fit this run's env: its {what} is {getattr(buffer, what)}, "
+                f"the env's {getattr(model, what)} (pad both to the same max_blocks)"
+            )
+    if buffer.n_envs != model.n_envs:
+        raise ConfigError(f"replay buffer {path} was filled by {buffer.n_envs} env(s), this run has {model.n_envs}")
+    model.replay_buffer = buffer
+    if isinstance(buffer, HerReplayBuffer):
+        assert model.env is not None, "the model has its env before a buffer is loaded"
+        buffer.set_env(model.env)  # relabel with this run's compute_reward
+        with warnings.catch_warnings():  # ending the unfinished episode is intended here
+            warnings.simplefilter("ignore", UserWarning)
+            buffer.truncate_last_trajectory()
+
+
 def start(args: TrainArgs) -> Trainer:
     """Validate everything, then create the run folder and the model."""
     algos = algorithms()
@@ -602,6 +674,7 @@ def start(args: TrainArgs) -> Trainer:
             f"0 to {len(stages) - 1}"
         )
     trained_agent = _trained_agent_path(args.trained_agent)
+    replay_buffer = _replay_buffer_path(args.replay_buffer)
     hyperparams = _split_hyperparams(args, select_entry(data, stages[args.start_stage], conf_file), algo_class)
     resolved, run_keys = _split_run_keys(resolve(hyperparams, algo_class))
     n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else run_keys.get("n_timesteps", 100_000))
@@ -638,6 +711,8 @@ def start(args: TrainArgs) -> Trainer:
         trainer.model = trainer.new_model(trainer.env)
         if trained_agent is not None:
             start_from(trainer.model, trained_agent, algo_class, args.device)
+        if replay_buffer is not None:
+            load_buffer(trainer.model, replay_buffer)
     except Exception:
         trainer.close()
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -657,6 +732,7 @@ def start(args: TrainArgs) -> Trainer:
         "save_freq": args.save_freq,
         "keep_checkpoints": args.keep_checkpoints,
         "trained_agent": None if trained_agent is None else str(trained_agent),
+        "replay_buffer": None if replay_buffer is None else str(replay_buffer),
         "start_stage": args.start_stage,
     }
     with open(run_dir / "config.yml", "w") as file:
@@ -678,6 +754,8 @@ def resume(args: TrainArgs) -> Trainer:
     :raises CheckpointError: when no complete checkpoint fits
     """
     run_dir = Path(args.resume or "")
+    if args.replay_buffer is not None:
+        raise ConfigError("--replay-buffer starts a new run; --resume loads the run's own buffer")
     if not run_dir.is_dir():
         raise ConfigError(f"resume folder not found: {run_dir}")
     config_path = run_dir / "config.yml"

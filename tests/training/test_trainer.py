@@ -14,6 +14,7 @@ import pytest
 import torch
 import yaml
 from stable_baselines3 import SAC
+from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_blocks.train import main
 from sb3_blocks.training import checkpoint as ckpt
@@ -97,6 +98,7 @@ def test_help_documents_every_flag(capsys):
         "--curriculum",
         "--resume",
         "--trained-agent",
+        "--replay-buffer",
         "--start-stage",
         "--save-video",
         "--network",
@@ -443,6 +445,54 @@ def test_trained_agent_that_does_not_fit_is_one_line_and_leaves_nothing(tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: trained agent {agent} does not fit this run's policy"), err
     assert digest(tmp_path / "logs") == before  # no half-made run folder
+
+
+ENV_1TO2 = ENV2.replace("_2Blocks_", "_1to2Blocks_")
+
+
+def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tmp_path):
+    """-i MODEL --replay-buffer RUN: a 1-or-2-block run's buffer (padded to 2 slots) goes on
+    into a 2-block run padded the same way, its episodes intact and its HER rewards now
+    computed by the new run's env."""
+    assert main(cli_args(tmp_path, "--env", ENV_1TO2, "-n", "300", "--eval-freq", "1000")) == 0
+    first = only_run(tmp_path)
+    saved = load_from_pkl(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
+    args = TrainArgs(
+        env=ENV2,
+        env_kwargs={"max_blocks": 2},
+        n_timesteps=100,
+        conf_file=str(write_conf(tmp_path)),
+        log_folder=str(tmp_path / "second"),
+        trained_agent=str(first / "model.zip"),
+        replay_buffer=str(first),
+        verbose=0,
+        save_freq=0,
+    )
+    trainer = start(args)
+    buffer = trainer.model.replay_buffer
+    assert buffer.size() == saved.size() == 300 and buffer.env is trainer.model.env
+    for key in ("observation", "block_mask", "desired_goal"):
+        np.testing.assert_array_equal(buffer.observations[key][:300], saved.observations[key][:300])
+    run = trainer.run()
+    assert trainer.model.num_timesteps == 100 and trainer.model.replay_buffer.size() == 400
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["replay_buffer"] == str(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
+
+
+def test_replay_buffer_that_does_not_fit_is_one_line_and_leaves_nothing(tmp_path, capsys):
+    assert main(cli_args(tmp_path, "--env", ENV1, "-n", "200", "--eval-freq", "1000")) == 0
+    first = only_run(tmp_path)
+    before = digest(tmp_path / "logs")
+    cases = [
+        (["--env", ENV2, "--replay-buffer", str(first)], "does not fit this run's env: its observation_space"),
+        (["--env", ENV1, "--replay-buffer", str(tmp_path / "none.pkl")], "replay buffer not found"),
+        (["--resume", str(first), "--replay-buffer", str(first)], "--replay-buffer starts a new run"),
+    ]
+    for argv, message in cases:
+        assert main(cli_args(tmp_path, *argv)) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
+    assert digest(tmp_path / "logs") == before
 
 
 def test_parallel_envs_and_video(tmp_path):
