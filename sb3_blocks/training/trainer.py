@@ -619,7 +619,8 @@ def _replay_buffer_path(path: Optional[str]) -> Optional[Path]:
 def load_buffer(model: BaseAlgorithm, path: Path) -> None:
     """Give ``model`` the replay buffer saved at ``path``, checked against its spaces.  A HER
     buffer samples its rewards from ``model``'s env from now on, and its unfinished last
-    episode is marked as ended where it stops (SB3's ``truncate_last_trajectory``).
+    episode is marked as ended where it stops (SB3's ``truncate_last_trajectory``).  The buffer
+    keeps its own capacity (its ``buffer_size``, not the config's).
 
     Security: the buffer file is a pickle, and loading it runs the code it holds.
 
