@@ -467,6 +467,9 @@ class Trainer:
             f"step {self.model.num_timesteps} of {self.total_timesteps}, evaluating every "
             f"{self.curriculum.eval_freq} steps"
         )
+        buffer = getattr(self.model, "replay_buffer", None)
+        if buffer is not None and buffer.size() > 0:
+            self._log(f"replay buffer holds {buffer.size()} transitions")
         status = self.status_callback()
         try:
             while self.model.num_timesteps < self.total_timesteps:

@@ -450,7 +450,7 @@ def test_trained_agent_that_does_not_fit_is_one_line_and_leaves_nothing(tmp_path
 ENV_1TO2 = ENV2.replace("_2Blocks_", "_1to2Blocks_")
 
 
-def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tmp_path):
+def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tmp_path, capsys):
     """-i MODEL --replay-buffer RUN: a 1-or-2-block run's buffer (padded to 2 slots) goes on
     into a 2-block run padded the same way, its episodes intact and its HER rewards now
     computed by the new run's env."""
@@ -465,7 +465,7 @@ def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tm
         log_folder=str(tmp_path / "second"),
         trained_agent=str(first / "model.zip"),
         replay_buffer=str(first),
-        verbose=0,
+        verbose=1,
         save_freq=0,
     )
     trainer = start(args)
@@ -474,6 +474,7 @@ def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tm
     for key in ("observation", "block_mask", "desired_goal"):
         np.testing.assert_array_equal(buffer.observations[key][:300], saved.observations[key][:300])
     run = trainer.run()
+    assert "replay buffer holds 300 transitions" in capsys.readouterr().out
     assert trainer.model.num_timesteps == 100 and trainer.model.replay_buffer.size() == 400
     config = yaml.safe_load((run / "config.yml").read_text())
     assert config["replay_buffer"] == str(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
