@@ -391,10 +391,7 @@ class Trainer:
             buffer = self.model.replay_buffer
             keep = self.curriculum.keep_replay_buffer
             if keep and isinstance(buffer, HerReplayBuffer):
-                with warnings.catch_warnings():  # ending the unfinished episodes is intended here
-                    warnings.simplefilter("ignore", UserWarning)
-                    buffer.truncate_last_trajectory()
-                buffer.env = self.env  # relabel with the new stage's compute_reward
+                hand_over(buffer, self.env)
             self.model.set_env(self.env)
             if not keep:
                 self._fresh_buffer()
@@ -595,6 +592,20 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     model.num_timesteps = model._n_updates = model._episode_num = 0
 
 
+def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> None:
+    """Carry a HER buffer into a new env: end its unfinished episodes where they stop (SB3's
+    ``truncate_last_trajectory``; the new env starts new ones) and relabel with ``env``'s
+    ``compute_reward`` from now on.
+
+    :param buffer: the buffer to carry over
+    :param env: the env that fills and relabels it from now on
+    """
+    with warnings.catch_warnings():  # ending the unfinished episodes is intended here
+        warnings.simplefilter("ignore", UserWarning)
+        buffer.truncate_last_trajectory()
+    buffer.env = env
+
+
 def _replay_buffer_path(path: Optional[str]) -> Optional[Path]:
     """The buffer file of ``--replay-buffer``: a file, a checkpoint folder's buffer, or the
     buffer of a run folder's latest complete checkpoint.
@@ -652,10 +663,7 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> None:
     model.replay_buffer = buffer
     if isinstance(buffer, HerReplayBuffer):
         assert model.env is not None, "the model has its env before a buffer is loaded"
-        buffer.set_env(model.env)  # relabel with this run's compute_reward
-        with warnings.catch_warnings():  # ending the unfinished episode is intended here
-            warnings.simplefilter("ignore", UserWarning)
-            buffer.truncate_last_trajectory()
+        hand_over(buffer, model.env)
 
 
 def start(args: TrainArgs) -> Trainer:
