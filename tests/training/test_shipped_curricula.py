@@ -5,6 +5,7 @@ first evaluation runs, hours into a run)."""
 from pathlib import Path
 
 import pytest
+import yaml
 
 from sb3_blocks.envs.registration import build_env
 from sb3_blocks.training.curriculum import Curriculum
@@ -34,8 +35,23 @@ def test_every_stage_evaluates_on_its_training_space(path):
         assert train == evaluation, f"{path.name} stage {index}: training spaces {train}, evaluation {evaluation}"
 
 
-def test_two_block_first_stage_shares_one_space_so_the_buffer_carries_over():
-    curriculum = Curriculum.from_file(str(ROOT / "hyperparams" / "curriculum" / "two_block_first_stage.yml"))
-    assert curriculum.keep_replay_buffer
+def padded(path):
+    raw = yaml.safe_load(path.read_text())
+    return raw.get("keep_replay_buffer", True) and "max_blocks" in (raw.get("env_kwargs") or {})
+
+
+#: curricula padded to one block count for all stages, so that the buffer carries over
+PADDED = [path for path in FILES if padded(path)]
+
+
+def test_the_padded_curricula_are_found():
+    names = {path.name for path in PADDED}
+    assert {"two_block_first_stage.yml", "first_stage_to_stack.yml"} <= names, names
+
+
+@pytest.mark.parametrize("path", PADDED, ids=lambda path: path.name)
+def test_a_padded_curriculum_has_one_space_so_the_buffer_carries_over(path):
+    # keep_replay_buffer carries the buffer only between stages of one observation space
+    curriculum = Curriculum.from_file(str(path))
     found = {str(spaces(stage.env, stage.env_kwargs)) for stage in curriculum.stages}
-    assert len(found) == 1, found
+    assert len(found) == 1, f"{path.name}: its stages have {len(found)} observation spaces: {found}"
