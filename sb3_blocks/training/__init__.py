@@ -4,7 +4,8 @@ from sb3_blocks.training.checkpoint import CheckpointError, latest_checkpoint, s
 from sb3_blocks.training.config import ConfigError
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
 from sb3_blocks.training.her import MovedGoalHerReplayBuffer
-from sb3_blocks.training.trainer import TrainArgs, Trainer, make_trainer, train, transfer_state
+from sb3_blocks.training.trainer import TrainArgs, Trainer, make_trainer, train
+from sb3_blocks.training.warm_start import transfer_state
 
 __all__ = [
     "CheckpointError",

@@ -312,7 +312,7 @@ def test_residual_reaches_the_critics_and_survives_save_and_load(tmp_path):
 
 
 def test_a_model_without_residual_goes_on_with_gated_residual_rounds_unchanged():
-    from sb3_blocks.training.trainer import transfer_state
+    from sb3_blocks.training.warm_start import transfer_state
 
     source = _her_model()
     source.learn(120)  # optimizer moments and alpha away from their initial values

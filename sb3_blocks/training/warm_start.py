@@ -1,0 +1,231 @@
+"""What a new run starts from, other than random weights and an empty buffer.
+
+* :func:`start_from` (``-i``): a saved model's policy, optimizer states and alpha, with
+  :func:`transfer_state`, which also serves the curriculum when a stage changes the number
+  of blocks (a new model for another observation space, the same weights);
+* :func:`load_buffer` (``--replay-buffer``): a saved replay buffer, checked against the run's
+  spaces, and :func:`hand_over`, which carries a HER buffer into a new env (also at a stage
+  advance whose observation space is unchanged);
+* :func:`trained_agent_path` and :func:`replay_buffer_path`: what the two CLI arguments name.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any, Optional, Type
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.her import HerReplayBuffer
+
+from sb3_blocks.models.algorithms import load_networks
+from sb3_blocks.resources import ResourceError, model_argument
+from sb3_blocks.training import checkpoint as ckpt
+from sb3_blocks.training.config import ConfigError
+
+#: Parameters a target may have that its source lacks: they keep their initial values (the
+#: zero gates of ``residual="gated"``, with which the network computes what it did without).
+NEW_PARAMETER_SUFFIXES = ("residual_gate",)
+
+
+def _is_new_parameter(name: str) -> bool:
+    return name.rsplit(".", 1)[-1] in NEW_PARAMETER_SUFFIXES
+
+
+def _load_policy(source: Any, target: Any) -> None:
+    missing, unexpected = target.load_state_dict(source.state_dict(), strict=False)
+    wrong = [key for key in missing if not _is_new_parameter(key)] + list(unexpected)
+    if wrong:
+        raise KeyError(f"state dict keys that do not match: {', '.join(wrong[:5])}")
+
+
+def _load_optimizer(source: Any, target: Any, source_module: Any, target_module: Any) -> None:
+    """Optimizer state by parameter name, so that a target with extra (new) parameters gets
+    the source's moments for every parameter they share and fresh ones for the others."""
+    source_names = [name for name, _ in source_module.named_parameters()]
+    target_names = [name for name, _ in target_module.named_parameters()]
+    if source_names == target_names:
+        target.load_state_dict(source.state_dict())
+        return
+    extra = [name for name in target_names if name not in source_names]
+    if [name for name in source_names if name not in target_names] or not all(map(_is_new_parameter, extra)):
+        raise KeyError(f"optimizer parameters that do not match: {sorted(set(source_names) ^ set(target_names))[:5]}")
+    state = source.state_dict()
+    if len(state["param_groups"]) != 1 or len(target.param_groups) != 1:
+        raise KeyError("cannot map optimizer state with several parameter groups onto new parameters")
+    index = {name: i for i, name in enumerate(source_names)}
+    remapped = {
+        new: state["state"][index[name]] for new, name in enumerate(target_names) if index.get(name) in state["state"]
+    }
+    group = dict(state["param_groups"][0], params=list(range(len(target_names))))
+    target.load_state_dict({"state": remapped, "param_groups": [group]})
+
+
+def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
+    """Copy everything a save holds (policy with target networks, every optimizer, alpha)
+    and the counters from ``source`` to ``target`` (e.g. a model built for another N).
+
+    The target's policy may have parameters the source's lacks if they are new zero gates
+    (:data:`NEW_PARAMETER_SUFFIXES`, ``residual="gated"``): they keep their initial values
+    and start with fresh optimizer moments, so a model trained without residual rounds goes
+    on, with the same function, in a run that has them."""
+    state_dicts, variables = source._get_torch_save_params()
+    for name in state_dicts:
+        src: Any = source
+        dst: Any = target
+        for part in name.split("."):
+            src, dst = getattr(src, part), getattr(dst, part)
+        if name == "policy":
+            _load_policy(src, dst)
+        elif name.endswith(".optimizer"):
+            owner = name.rsplit(".", 1)[0]
+            _load_optimizer(src, dst, getattr(source, owner), getattr(target, owner))
+        else:
+            dst.load_state_dict(src.state_dict())
+    for name in variables:
+        getattr(target, name).data.copy_(getattr(source, name).data)
+    for name in ("num_timesteps", "_n_updates", "_episode_num"):
+        setattr(target, name, getattr(source, name))
+
+
+def trained_agent_path(path: Optional[str]) -> Optional[Path]:
+    """The model file of ``-i``: an existing file (SB3's ``load`` also accepts it without
+    ``.zip``) wins, else the name of a pretrained model.
+
+    :param path: the ``-i`` argument, or None
+    :raises ConfigError: for a missing file or an unknown pretrained model's name
+    """
+    if path is None:
+        return None
+    try:
+        path = model_argument(path)
+    except ResourceError as error:
+        raise ConfigError(f"trained agent not found: {error}") from error
+    for candidate in (Path(path), Path(f"{path}.zip")):
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(
+        f"trained agent not found: {path} (give a model .zip, e.g. RUN_DIR/model.zip, or a pretrained model's name)"
+    )
+
+
+def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> None:
+    """Load the saved model at ``path`` into ``model``: policy (target networks and running
+    statistics included), optimizer states and alpha; the step counters restart at 0 and the
+    replay buffer stays empty.  A model for another number of blocks fits as long as the
+    policy's parameters do not depend on it (the graph policy).
+
+    Security: the model zip is a pickle, and loading it runs the code it holds; start only
+    from models you trust.
+
+    :param model: the new run's model, which receives the state
+    :param path: the saved model's zip
+    :param algo_class: the algorithm of both
+    :param device: torch device to load onto
+    :raises ConfigError: when the zip cannot be loaded or does not fit ``model``'s policy
+    """
+    try:
+        source = load_networks(algo_class, path, device)
+    except Exception as error:
+        first = str(error).splitlines()[0] if str(error) else ""
+        raise ConfigError(
+            f"cannot load trained agent {path} as {algo_class.__name__}: {type(error).__name__}: {first}"
+        ) from error
+    try:
+        transfer_state(source, model)
+    except (RuntimeError, AttributeError, KeyError, ValueError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise ConfigError(
+            f"trained agent {path} does not fit this run's policy (policy class, policy_kwargs or, for a "
+            f"policy that is not N-independent, the number of blocks differ): {type(error).__name__}: {first}"
+        ) from error
+    model.num_timesteps = model._n_updates = model._episode_num = 0
+
+
+def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> None:
+    """Carry a HER buffer into a new env: end its unfinished episodes where they stop (SB3's
+    ``truncate_last_trajectory``; the new env starts new ones) and relabel with ``env``'s
+    ``compute_reward`` from now on.
+
+    :param buffer: the buffer to carry over
+    :param env: the env that fills and relabels it from now on
+    """
+    with warnings.catch_warnings():  # ending the unfinished episodes is intended here
+        warnings.simplefilter("ignore", UserWarning)
+        buffer.truncate_last_trajectory()
+    buffer.env = env
+
+
+def replay_buffer_path(path: Optional[str]) -> Optional[Path]:
+    """The buffer file of ``--replay-buffer``: a file, a checkpoint folder's buffer, or the
+    buffer of a run folder's latest complete checkpoint.
+
+    :param path: the ``--replay-buffer`` argument, or None
+    :raises ConfigError: when no buffer file is found there
+    """
+    if path is None:
+        return None
+    given = Path(path)
+    if given.is_file():
+        return given
+    if (given / ckpt.BUFFER_FILE).is_file():
+        ckpt.read_manifest(given)  # a checkpoint folder: its files must match its manifest
+        return given / ckpt.BUFFER_FILE
+    latest = ckpt.latest_checkpoint(given) if given.is_dir() else None
+    if latest is not None and (latest / ckpt.BUFFER_FILE).is_file():
+        return latest / ckpt.BUFFER_FILE
+    raise ConfigError(
+        f"replay buffer not found: {path} (give a {ckpt.BUFFER_FILE}, a checkpoint folder or a run folder "
+        "with a complete checkpoint)"
+    )
+
+
+def load_buffer(model: BaseAlgorithm, path: Path) -> None:
+    """Give ``model`` the replay buffer saved at ``path``, checked against its spaces.  A HER
+    buffer samples its rewards from ``model``'s env from now on, and its unfinished last
+    episode is marked as ended where it stops (SB3's ``truncate_last_trajectory``).  The buffer
+    keeps its own capacity (its ``buffer_size``, not the config's).
+
+    Security: the buffer file is a pickle, and loading it runs the code it holds.
+
+    :param model: an off-policy model
+    :param path: the buffer file
+    :raises ConfigError: when the file is no replay buffer, or is one of other spaces or class
+    """
+    if not isinstance(model, OffPolicyAlgorithm):
+        raise ConfigError(f"--replay-buffer needs an off-policy algorithm, not {type(model).__name__}")
+    try:
+        buffer = load_from_pkl(path)
+    except Exception as error:
+        raise ConfigError(f"cannot load replay buffer {path}: {type(error).__name__}: {error}") from error
+    expected = model.replay_buffer_class
+    if not isinstance(buffer, ReplayBuffer) or (expected is not None and not isinstance(buffer, expected)):
+        name = expected.__name__ if expected is not None else "a ReplayBuffer"
+        raise ConfigError(f"{path} holds a {type(buffer).__name__}, but this run's replay buffer class is {name}")
+    for what in ("observation_space", "action_space"):
+        if getattr(buffer, what) != getattr(model, what):
+            raise ConfigError(
+                f"replay buffer {path} does not fit this run's env: its {what} is {getattr(buffer, what)}, "
+                f"the env's {getattr(model, what)} (pad both to the same max_blocks)"
+            )
+    if buffer.n_envs != model.n_envs:
+        raise ConfigError(f"replay buffer {path} was filled by {buffer.n_envs} env(s), this run has {model.n_envs}")
+    model.replay_buffer = buffer
+    if isinstance(buffer, HerReplayBuffer):
+        assert model.env is not None, "the model has its env before a buffer is loaded"
+        hand_over(buffer, model.env)
+
+
+__all__ = [
+    "NEW_PARAMETER_SUFFIXES",
+    "hand_over",
+    "load_buffer",
+    "replay_buffer_path",
+    "start_from",
+    "trained_agent_path",
+    "transfer_state",
+]
