@@ -20,6 +20,16 @@
 #   episodes all start with the block in the gripper did not learn to carry it in 8k steps
 #   (0.00 success); with it, 0.80 at 12k (BENCHMARKS.md, first stage).
 # * fused Adam (optimizer_kwargs fused=True): one kernel per step instead of one per tensor.
+# * residual rounds (features_extractor_kwargs residual=True; Table 2 has none): each round
+#   adds its input to its output.  Without them both blocks of a 2-block observation got the
+#   same embedding (to 1e-7), so the policy could not tell which block to move, and every
+#   2-block run built on such a network stalled; with them the first stage learns as fast
+#   (run RF: passed at 230k steps, models/first_stage_residual; BENCHMARKS.md, issue 13).
+# * train_freq 2 (one gradient step per two env steps; Table 3 has one per step): the
+#   gradient step is ~90% of a run's time on this CPU, so a run collects ~1.9x the env steps
+#   per hour, and the first stage still passed at 200k env steps (run P1, 0.86 +- 0.01 on
+#   300 fresh episodes) where one step per env step (RF) passed at 230k (BENCHMARKS.md,
+#   twelfth session; one seed each).
 # * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
 #   block in the gripper in 30% of the training episodes (evaluation episodes: none); and
 #   p_start_near_block=0.4: in 40% of the others the open gripper starts just above a
@@ -33,13 +43,13 @@ default: &default
   gamma: 0.95
   tau: 0.05
   learning_starts: 1000
-  train_freq: 1
+  train_freq: 2
   gradient_steps: 1
   ent_coef: auto
   target_entropy: auto
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(n_sampled_goal=4, goal_selection_strategy='future')"
-  policy_kwargs: "dict(net_arch=[64, 64, 64], optimizer_kwargs=dict(fused=True), features_extractor_kwargs=dict(normalize_input=True))"
+  policy_kwargs: "dict(net_arch=[64, 64, 64], optimizer_kwargs=dict(fused=True), features_extractor_kwargs=dict(normalize_input=True, residual=True))"
   env_kwargs:
     p_start_in_gripper: 0.3
     p_start_near_block: 0.4

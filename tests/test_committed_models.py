@@ -39,12 +39,13 @@ def _value(entry):
     return evaluate_string(entry) if isinstance(entry, str) and entry.startswith("dict(") else entry
 
 
-def test_first_stage_model_was_trained_with_the_shipped_config_and_runs_on_more_blocks():
-    config = yaml.safe_load((ROOT / "models" / "first_stage" / "config.yml").read_text())
+def test_first_stage_residual_was_trained_with_the_shipped_network_and_the_graph_policy_runs_on_more_blocks():
+    # sac.yml's network is first_stage_residual's; its train_freq (2) came later (run P1)
+    config = yaml.safe_load((ROOT / "models" / "first_stage_residual" / "config.yml").read_text())
     shipped = yaml.safe_load((ROOT / "hyperparams" / "sac.yml").read_text())["default"]
     for key in ("policy", "learning_rate", "batch_size", "gamma", "tau", "policy_kwargs", "replay_buffer_kwargs"):
         trained, ours = (_value(config["hyperparams"][key]), _value(shipped[key]))
-        assert trained == ours, f"models/first_stage was trained with {key}={trained!r}, sac.yml has {ours!r}"
+        assert trained == ours, f"models/first_stage_residual was trained with {key}={trained!r}, sac.yml has {ours!r}"
     assert config["env_kwargs"] == shipped["env_kwargs"]
     model = load_model(str(ROOT / "models" / "first_stage" / "model.zip"))
     env = gym.make(FIRST_STAGE.replace("1Blocks", "3Blocks"))

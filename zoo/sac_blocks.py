@@ -37,18 +37,18 @@ _graph_sac = dict(
     gamma=0.95,
     tau=0.05,
     learning_starts=1000,
-    train_freq=1,
+    train_freq=2,
     gradient_steps=1,
     ent_coef="auto",
     target_entropy="auto",
     replay_buffer_class=HerReplayBuffer,
     replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
-    # the graph network: GraphSACPolicy's defaults (Table 2) with input normalisation, as in
-    # hyperparams/sac.yml
+    # the graph network: GraphSACPolicy's defaults (Table 2) with input normalisation and
+    # residual rounds, as in hyperparams/sac.yml
     policy_kwargs=dict(
         net_arch=[64, 64, 64],
         optimizer_kwargs=dict(fused=True),
-        features_extractor_kwargs=dict(normalize_input=True),
+        features_extractor_kwargs=dict(normalize_input=True, residual=True),
     ),
     env_kwargs=dict(p_start_in_gripper=0.3, p_start_near_block=0.4),
     monitor_kwargs=dict(info_keywords=("is_success",)),
