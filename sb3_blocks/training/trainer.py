@@ -9,6 +9,7 @@ with a :class:`TrainArgs` too.  A run folder holds::
     logs/                 SB3 scalars (progress.csv, kept across --resume; tensorboard events)
     checkpoints/step_*/   full state (see sb3_blocks.training.checkpoint)
     best_model.zip        best evaluation so far (highest success rate, then return)
+    stages/stage<k>.zip   the model that passed stage k, kept (checkpoints are pruned)
     model.zip             the final model
     videos/               with save_video: one deterministic episode per finished stage
 """
@@ -312,6 +313,7 @@ class Trainer:
         entry = self.history[self.stage]
         entry["completed_at_step"] = int(self.model.num_timesteps)
         self._write_history()
+        self._save_stage_model()
         if self.args.save_video:
             self.save_video()
         if self.stage + 1 >= len(self.curriculum.stages):
@@ -347,6 +349,17 @@ class Trainer:
         self._begin_stage()
         self.save_checkpoint()
         return True
+
+    def _save_stage_model(self) -> Path:
+        """Keep the model that passed the current stage as ``stages/stage<k>.zip`` (written
+        atomically): the checkpoints that hold it are pruned as the next stage goes on."""
+        folder = self.run_dir / "stages"
+        folder.mkdir(exist_ok=True)
+        tmp = folder / f".stage{self.stage}.tmp.zip"
+        self.model.save(tmp)
+        path = folder / f"stage{self.stage}.zip"
+        os.replace(tmp, path)
+        return path
 
     def _delay_learning(self) -> None:
         """An empty buffer must collect complete episodes before HER can sample from it."""

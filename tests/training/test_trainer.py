@@ -16,6 +16,8 @@ import yaml
 from stable_baselines3 import SAC
 from stable_baselines3.common.save_util import load_from_pkl
 
+from sb3_blocks.models.algorithms import load_networks
+from sb3_blocks.models.sac import GraphSAC
 from sb3_blocks.train import main
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.trainer import TrainArgs, Trainer, start
@@ -164,6 +166,12 @@ def test_two_stage_curriculum_advances_once_and_carries_the_state(tmp_path, monk
     assert [h["name"] for h in history] == ["easy", "two"]
     assert history[0]["completed_at_step"] == 150 and history[0]["success_rate"] == 1.0
     assert history[1]["started_at_step"] == 150 and history[1]["completed_at_step"] is None
+    # The model that passed the first stage is kept as it was then, whatever is pruned later.
+    assert sorted(p.name for p in (run / "stages").iterdir()) == ["stage0.zip"]
+    passed = load_networks(GraphSAC, run / "stages" / "stage0.zip")
+    assert passed.num_timesteps == 150
+    for key, value in passed.policy.state_dict().items():
+        torch.testing.assert_close(value, snapshots["before"]["policy"][key], rtol=0, atol=0)
     assert_same(snapshots["before"], snapshots["after"])
     # Padded stages share a space: the buffer carried over (SB3 stops learn() before storing
     # the transition of the step whose callback ended the stage, hence 149).
