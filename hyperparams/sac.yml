@@ -25,11 +25,12 @@
 #   same embedding (to 1e-7), so the policy could not tell which block to move, and every
 #   2-block run built on such a network stalled; with them the first stage learns as fast
 #   (run RF: passed at 230k steps, models/first_stage_residual; BENCHMARKS.md, issue 13).
-# * train_freq 2 (one gradient step per two env steps; Table 3 has one per step): the
-#   gradient step is ~90% of a run's time on this CPU, so a run collects ~1.9x the env steps
-#   per hour, and the first stage still passed at 200k env steps (run P1, 0.86 +- 0.01 on
-#   300 fresh episodes) where one step per env step (RF) passed at 230k (BENCHMARKS.md,
-#   twelfth session; one seed each).
+# * train_freq 1 (Table 3's one gradient step per env step) is kept, though the gradient
+#   step is ~90% of a run's time on this CPU: with train_freq 2 (-params train_freq:2) the
+#   first stage passed at 200k env steps in ~1.2 core-hours (run P1) against 230k and ~2
+#   at 1 (run RF), but in the 2-block stage that followed, the fork at 1 (run P1F) reached
+#   0.15 in the core-hours in which P1 at 2 stayed at 0.04 (BENCHMARKS.md, twelfth session;
+#   one seed each).  Train the first stage at 2 and the 2-block stages at 1 for both.
 # * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
 #   block in the gripper in 30% of the training episodes (evaluation episodes: none); and
 #   p_start_near_block=0.4: in 40% of the others the open gripper starts just above a
@@ -43,7 +44,7 @@ default: &default
   gamma: 0.95
   tau: 0.05
   learning_starts: 1000
-  train_freq: 2
+  train_freq: 1
   gradient_steps: 1
   ent_coef: auto
   target_entropy: auto

@@ -40,7 +40,7 @@ def _value(entry):
 
 
 def test_first_stage_residual_was_trained_with_the_shipped_network_and_the_graph_policy_runs_on_more_blocks():
-    # sac.yml's network is first_stage_residual's; its train_freq (2) came later (run P1)
+    # sac.yml's network is first_stage_residual's
     config = yaml.safe_load((ROOT / "models" / "first_stage_residual" / "config.yml").read_text())
     shipped = yaml.safe_load((ROOT / "hyperparams" / "sac.yml").read_text())["default"]
     for key in ("policy", "learning_rate", "batch_size", "gamma", "tau", "policy_kwargs", "replay_buffer_kwargs"):
