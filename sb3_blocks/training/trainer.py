@@ -294,9 +294,7 @@ class Trainer:
         score = [self.stage, result["success_rate"], result["mean_reward"]]
         if self.best is None or score > self.best:
             self.best = score
-            tmp = self.run_dir / ".best_model.tmp.zip"
-            self.model.save(tmp)
-            os.replace(tmp, self.run_dir / "best_model.zip")
+            self._save_model(self.run_dir / "best_model.zip")
         self._write_history()
         self._log(
             f"step {step}: stage {self.stage} ({self.current.name}) success {result['success_rate']:.2f} "
@@ -350,16 +348,17 @@ class Trainer:
         self.save_checkpoint()
         return True
 
-    def _save_stage_model(self) -> Path:
-        """Keep the model that passed the current stage as ``stages/stage<k>.zip`` (written
-        atomically): the checkpoints that hold it are pruned as the next stage goes on."""
-        folder = self.run_dir / "stages"
-        folder.mkdir(exist_ok=True)
-        tmp = folder / f".stage{self.stage}.tmp.zip"
+    def _save_model(self, path: Path) -> None:
+        """Save the model zip at ``path`` atomically (a temporary name beside it, renamed)."""
+        path.parent.mkdir(exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.tmp.zip")
         self.model.save(tmp)
-        path = folder / f"stage{self.stage}.zip"
         os.replace(tmp, path)
-        return path
+
+    def _save_stage_model(self) -> None:
+        """Keep the model that passed the current stage as ``stages/stage<k>.zip``: the
+        checkpoints that hold it are pruned as the next stage goes on."""
+        self._save_model(self.run_dir / "stages" / f"stage{self.stage}.zip")
 
     def _delay_learning(self) -> None:
         """An empty buffer must collect complete episodes before HER can sample from it."""
@@ -437,9 +436,7 @@ class Trainer:
                 if not callback.advance or not self._advance():
                     break
             self.save_checkpoint(force=False)
-            tmp = self.run_dir / ".model.tmp.zip"
-            self.model.save(tmp)
-            os.replace(tmp, self.run_dir / "model.zip")
+            self._save_model(self.run_dir / "model.zip")
             if self.args.save_video and not self.interrupted and self.history[self.stage]["completed_at_step"] is None:
                 self.save_video()
         finally:
