@@ -13,6 +13,10 @@
 #   the stack-True incremental reward with partial_stacks_supported_next.yml's starts; its
 #   threshold is the paper's 2-block stack-True env, standard start.  With one block,
 #   p_start_at_goal starts the block at its goal (an episode that teaches to leave it there).
+# * Stages 3 and 4 go on to 3 blocks as seed 000 section 6.3 does (stack False, then stack
+#   True), 1 to 3 blocks per episode with the same starts.  They are padded to 3 slots; the
+#   buffer of the 2-slot stages is re-padded to 3 at the advance (sb3_blocks/training/slots.py),
+#   so it carries over as before.  Not yet run: no model has passed stage 2 (BENCHMARKS.md).
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
@@ -25,3 +29,13 @@ stages:
     env: FetchBlockConstruction_1to2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     env_kwargs: {p_start_at_goal: 0.5, gripper_away: false, supported_only: true, help_next_block: true}
     eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+  - name: 1 to 3 blocks, stack False, partial stacks
+    env: FetchBlockConstruction_1to3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.5, gripper_away: false, help_next_block: true}
+    eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs: {max_blocks: 3}
+  - name: 1 to 3 blocks, stack True, partial stacks
+    env: FetchBlockConstruction_1to3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.5, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs: {max_blocks: 3}

@@ -6,7 +6,7 @@ A curriculum file (YAML)::
     threshold: 0.9            # success rate (deterministic policy) that ends a stage
     eval_episodes: 20         # K episodes per evaluation
     eval_freq: 10000          # env steps between evaluations
-    keep_replay_buffer: true  # carry the buffer over when the observation space allows
+    keep_replay_buffer: true  # carry the buffer over (same space, or a padded one with more slots)
     env_kwargs: {max_blocks: 4}          # for every stage (padding: one space for all)
     stages:
       - name: 1 block, stack False
@@ -67,7 +67,9 @@ class Curriculum:
     :param threshold: success rate that ends a stage (``None``: never advance)
     :param eval_episodes: episodes per evaluation
     :param eval_freq: env steps between evaluations
-    :param keep_replay_buffer: keep the buffer across stages whose observation spaces match
+    :param keep_replay_buffer: keep the buffer across stages whose observation spaces match,
+        or whose next space is padded to more block slots (the buffer is widened,
+        :mod:`sb3_blocks.training.slots`)
     """
 
     stages: List[Stage]

@@ -34,6 +34,7 @@ from stable_baselines3.her import HerReplayBuffer
 from sb3_blocks.envs.registration import build_env
 from sb3_blocks.evaluation.suite import record_video
 from sb3_blocks.models.algorithms import algorithms
+from sb3_blocks.models.graph import block_slots
 from sb3_blocks.resources import config_file, hyperparams_dir
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import (
@@ -50,6 +51,7 @@ from sb3_blocks.training.config import (
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
 from sb3_blocks.training.logs import run_logger
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
+from sb3_blocks.training.slots import widen_buffer, widening_problem
 from sb3_blocks.training.warm_start import (
     hand_over,
     load_buffer,
@@ -336,11 +338,24 @@ class Trainer:
                 self._fresh_buffer()
                 self._delay_learning()
         else:
-            model = self.new_model(self.env)
+            buffer = self.model.replay_buffer
+            carry = (
+                self.curriculum.keep_replay_buffer
+                and isinstance(buffer, HerReplayBuffer)
+                and self.env.action_space == self.model.action_space
+                and widening_problem(buffer.observation_space, self.env.observation_space) is None
+            )
+            model: Any = self.new_model(self.env)
             transfer_state(self.model, model)
             model.set_logger(self.model.logger)
             self.model = model
-            self._delay_learning()
+            if carry:  # a stage padded to more block slots: the same episodes, re-padded
+                widen_buffer(buffer, self.env.observation_space)
+                hand_over(buffer, self.env)
+                model.replay_buffer = buffer
+                self._log(f"replay buffer widened to {block_slots(self.env.observation_space)[0]} block slots")
+            else:
+                self._delay_learning()
         for env in (old_env, old_eval):
             if env is not None:
                 env.close()

@@ -4,8 +4,8 @@
   :func:`transfer_state`, which also serves the curriculum when a stage changes the number
   of blocks (a new model for another observation space, the same weights);
 * :func:`load_buffer` (``--replay-buffer``): a saved replay buffer, checked against the run's
-  spaces, and :func:`hand_over`, which carries a HER buffer into a new env (also at a stage
-  advance whose observation space is unchanged);
+  spaces (widened to more block slots where the env's are padded), and :func:`hand_over`,
+  which carries a HER buffer into a new env (also at a stage advance);
 * :func:`trained_agent_path` and :func:`replay_buffer_path`: what the two CLI arguments name.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Optional, Type
 
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import VecEnv
@@ -26,6 +26,7 @@ from sb3_blocks.models.algorithms import load_networks
 from sb3_blocks.resources import ResourceError, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import ConfigError
+from sb3_blocks.training.slots import widen_buffer, widening_problem
 
 #: Parameters a target may have that its source lacks: they keep their initial values (the
 #: zero gates of ``residual="gated"``, with which the network computes what it did without).
@@ -185,16 +186,19 @@ def replay_buffer_path(path: Optional[str]) -> Optional[Path]:
 
 
 def load_buffer(model: BaseAlgorithm, path: Path) -> None:
-    """Give ``model`` the replay buffer saved at ``path``, checked against its spaces.  A HER
-    buffer samples its rewards from ``model``'s env from now on, and its unfinished last
-    episode is marked as ended where it stops (SB3's ``truncate_last_trajectory``).  The buffer
-    keeps its own capacity (its ``buffer_size``, not the config's).
+    """Give ``model`` the replay buffer saved at ``path``, checked against its spaces.  A buffer
+    of fewer block slots than the env's padded observations is widened to them
+    (:func:`~sb3_blocks.training.slots.widen_buffer`).  A HER buffer samples its rewards from
+    ``model``'s env from now on, and its unfinished last episode is marked as ended where it
+    stops (SB3's ``truncate_last_trajectory``).  The buffer keeps its own capacity (its
+    ``buffer_size``, not the config's).
 
     Security: the buffer file is a pickle, and loading it runs the code it holds.
 
     :param model: an off-policy model
     :param path: the buffer file
-    :raises ConfigError: when the file is no replay buffer, or is one of other spaces or class
+    :raises ConfigError: when the file is no replay buffer, or is one of another class, action
+        space, or observation space that cannot be widened to the env's
     """
     if not isinstance(model, OffPolicyAlgorithm):
         raise ConfigError(f"--replay-buffer needs an off-policy algorithm, not {type(model).__name__}")
@@ -206,12 +210,19 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> None:
     if not isinstance(buffer, ReplayBuffer) or (expected is not None and not isinstance(buffer, expected)):
         name = expected.__name__ if expected is not None else "a ReplayBuffer"
         raise ConfigError(f"{path} holds a {type(buffer).__name__}, but this run's replay buffer class is {name}")
-    for what in ("observation_space", "action_space"):
-        if getattr(buffer, what) != getattr(model, what):
+    if buffer.action_space != model.action_space:
+        raise ConfigError(
+            f"replay buffer {path} does not fit this run's env: its action_space is {buffer.action_space}, "
+            f"the env's {model.action_space}"
+        )
+    if buffer.observation_space != model.observation_space:
+        problem = widening_problem(buffer.observation_space, model.observation_space)
+        if problem is not None or not isinstance(buffer, DictReplayBuffer):
             raise ConfigError(
-                f"replay buffer {path} does not fit this run's env: its {what} is {getattr(buffer, what)}, "
-                f"the env's {getattr(model, what)} (pad both to the same max_blocks)"
+                f"replay buffer {path} does not fit this run's env: its observation_space is "
+                f"{buffer.observation_space}, the env's {model.observation_space} ({problem or 'not a Dict buffer'})"
             )
+        widen_buffer(buffer, model.observation_space)
     if buffer.n_envs != model.n_envs:
         raise ConfigError(f"replay buffer {path} was filled by {buffer.n_envs} env(s), this run has {model.n_envs}")
     model.replay_buffer = buffer

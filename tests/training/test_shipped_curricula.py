@@ -9,6 +9,7 @@ import yaml
 
 from sb3_blocks.envs.registration import build_env
 from sb3_blocks.training.curriculum import Curriculum
+from sb3_blocks.training.slots import widening_problem
 
 ROOT = Path(__file__).resolve().parents[2]
 FILES = sorted((ROOT / "hyperparams" / "curriculum").glob("*.yml"))
@@ -40,7 +41,7 @@ def padded(path):
     return raw.get("keep_replay_buffer", True) and "max_blocks" in (raw.get("env_kwargs") or {})
 
 
-#: curricula padded to one block count for all stages, so that the buffer carries over
+#: padded curricula whose buffer should carry over into every stage
 PADDED = [path for path in FILES if padded(path)]
 
 
@@ -50,8 +51,11 @@ def test_the_padded_curricula_are_found():
 
 
 @pytest.mark.parametrize("path", PADDED, ids=lambda path: path.name)
-def test_a_padded_curriculum_has_one_space_so_the_buffer_carries_over(path):
-    # keep_replay_buffer carries the buffer only between stages of one observation space
+def test_a_padded_curriculum_carries_its_buffer_into_every_stage(path):
+    # keep_replay_buffer carries the buffer between stages of one observation space, or into
+    # a stage padded to more block slots (widened); any other change starts a fresh buffer
     curriculum = Curriculum.from_file(str(path))
-    found = {str(spaces(stage.env, stage.env_kwargs)) for stage in curriculum.stages}
-    assert len(found) == 1, f"{path.name}: its stages have {len(found)} observation spaces: {found}"
+    found = [spaces(stage.env, stage.env_kwargs) for stage in curriculum.stages]
+    for index, ((before, _), (after, _)) in enumerate(zip(found, found[1:]), start=1):
+        problem = None if before == after else widening_problem(before, after)
+        assert problem is None, f"{path.name} stage {index}: the buffer would not carry over: {problem}"

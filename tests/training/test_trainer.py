@@ -336,14 +336,11 @@ def test_bad_resume_folders_leave_the_run_untouched(tmp_path, capsys):
 GRAPH_TINY = "dict(net_arch=[16], features_extractor_kwargs=dict(embed_dim=16, heads=2, n_rounds=1))"
 
 
-def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_path, monkeypatch):
-    """Unpadded stages with 1 then 2 blocks: the observation space changes, so the trainer
-    builds a model for 2 blocks and moves weights, target critics, optimizers and alpha."""
-    stages = [
-        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
-        {"name": "two", "env": ENV2},
-    ]
-    curriculum = write_curriculum(tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150)
+def run_graph_curriculum(tmp_path, monkeypatch, stages, **options):
+    """Train the tiny graph policy through ``stages`` (400 steps, evaluations every 150);
+    returns the trainer, its run folder and what the advance saw: model, snapshots and buffer
+    before and after, and the learning_starts it left."""
+    curriculum = write_curriculum(tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150, **options)
     conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)
     trainer = start(
         TrainArgs(
@@ -351,7 +348,7 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
             n_timesteps=400,
             conf_file=str(conf),
             log_folder=str(tmp_path / "logs"),
-            verbose=0,
+            verbose=1,
             save_freq=0,
         )
     )
@@ -359,17 +356,30 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
     original = Trainer._advance
 
     def advance(self):
+        buffer = self.model.replay_buffer
         seen["before"], seen["model"] = snapshot(self.model), self.model
+        seen["obs"] = {k: v[: buffer.size()].copy() for k, v in buffer.observations.items()}
         result = original(self)
-        seen["after"], seen["buffer"] = snapshot(self.model), self.model.replay_buffer.size()
-        seen["learning_starts"] = self.model.learning_starts
+        seen["after"], seen["buffer"] = snapshot(self.model), self.model.replay_buffer
+        seen["size"], seen["learning_starts"] = self.model.replay_buffer.size(), self.model.learning_starts
         return result
 
     monkeypatch.setattr(Trainer, "_advance", advance)
-    run = trainer.run()
+    return trainer, trainer.run(), seen
+
+
+def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_path, monkeypatch):
+    """Unpadded stages with 1 then 2 blocks: the observation space changes, so the trainer
+    builds a model for 2 blocks and moves weights, target critics, optimizers and alpha."""
+    stages = [
+        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
+        {"name": "two", "env": ENV2},
+    ]
+    trainer, run, seen = run_graph_curriculum(tmp_path, monkeypatch, stages)
     assert seen["model"] is not trainer.model  # a new model for the new observation space
     assert_same(seen["before"], seen["after"])
-    assert seen["buffer"] == 0 and seen["learning_starts"] == 150 + 120
+    # an unpadded env cannot take the buffer: a fresh one, collected before learning resumes
+    assert seen["size"] == 0 and seen["learning_starts"] == 150 + 120
     assert trainer.model.observation_space["observation"].shape == (40,)
     assert trainer.model.num_timesteps == 400
     resumed = SAC.load(ckpt.latest_checkpoint(run) / "model.zip", env=make(2, reward_type="Incremental"))
@@ -377,6 +387,29 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
     np.testing.assert_allclose(
         resumed.predict(obs, deterministic=True)[0], trainer.model.predict(obs, deterministic=True)[0], atol=1e-6
     )
+
+
+def test_curriculum_into_more_padded_slots_widens_and_keeps_the_buffer(tmp_path, monkeypatch, capsys):
+    """Stages padded to 2 slots, then a stage padded to 3: the new model gets every weight and
+    the old buffer, re-padded to 3 slots (entries unchanged, new slots zero), and learns on
+    at once instead of collecting a fresh buffer first."""
+    stages = [
+        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
+        {"name": "two", "env": ENV2, "env_kwargs": {"max_blocks": 3}, "eval_env_kwargs": {"max_blocks": 3}},
+    ]
+    trainer, _, seen = run_graph_curriculum(tmp_path, monkeypatch, stages, env_kwargs={"max_blocks": 2})
+    assert seen["model"] is not trainer.model
+    assert_same(seen["before"], seen["after"])
+    buffer, old = seen["buffer"], seen["obs"]
+    assert buffer is trainer.model.replay_buffer and seen["size"] == 149
+    assert seen["learning_starts"] == 120  # not delayed: the data is there
+    assert buffer.observations["observation"].shape[-1] == 55 and buffer.env is trainer.model.env
+    np.testing.assert_array_equal(buffer.observations["observation"][:149, :, :40], old["observation"][:149])
+    np.testing.assert_array_equal(buffer.observations["observation"][:149, :, 40:], 0.0)
+    np.testing.assert_array_equal(buffer.observations["block_mask"][:149, :, :2], old["block_mask"][:149])
+    np.testing.assert_array_equal(buffer.observations["desired_goal"][:149, :, 9:], old["desired_goal"][:149, :, 6:])
+    assert trainer.model.replay_buffer.size() == 149 + (400 - 150)
+    assert "replay buffer widened to 3 block slots" in capsys.readouterr().out
 
 
 def test_network_flag_trains_that_core_in_actor_and_critics_and_resume_keeps_it(tmp_path, capsys):
@@ -486,6 +519,33 @@ def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tm
     assert trainer.model.num_timesteps == 100 and trainer.model.replay_buffer.size() == 400
     config = yaml.safe_load((run / "config.yml").read_text())
     assert config["replay_buffer"] == str(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
+
+
+def test_replay_buffer_of_fewer_slots_is_widened_to_a_run_padded_to_more(tmp_path, capsys):
+    """--replay-buffer of a run padded to 2 slots into a 3-block run padded to 3: the buffer
+    is re-padded (a 2-block stage's data into a 3-block stage)."""
+    assert main(cli_args(tmp_path, "--env", ENV_1TO2, "-n", "300", "--eval-freq", "1000")) == 0
+    first = only_run(tmp_path)
+    saved = load_from_pkl(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
+    args = TrainArgs(
+        env=ENV2.replace("_2Blocks_", "_3Blocks_"),
+        env_kwargs={"max_blocks": 3},
+        n_timesteps=60,
+        conf_file=str(write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)),
+        log_folder=str(tmp_path / "second"),
+        replay_buffer=str(first),
+        verbose=0,
+        save_freq=0,
+    )
+    trainer = start(args)
+    buffer = trainer.model.replay_buffer
+    assert buffer.size() == 300 and buffer.observation_space == trainer.model.observation_space
+    np.testing.assert_array_equal(
+        buffer.observations["observation"][:300, :, :40], saved.observations["observation"][:300]
+    )
+    np.testing.assert_array_equal(buffer.next_observations["block_mask"][:300, :, 2], 0.0)
+    trainer.run()
+    assert trainer.model.replay_buffer.size() == 360
 
 
 def test_replay_buffer_that_does_not_fit_is_one_line_and_leaves_nothing(tmp_path, capsys):
