@@ -31,7 +31,8 @@
 #   at 1 (run RF), but in the 2-block stage that followed, the fork at 1 (run P1F) reached
 #   0.15 (0.04 at the next evaluation) in the core-hours in which P1 at 2 stayed at
 #   0.00-0.05 (BENCHMARKS.md, twelfth session; one seed each), so 2 is not shown to be as
-#   good where it matters.  Train the first stage at 2 and fork the 2-block stages at 1.
+#   good where it matters.  hyperparams/curriculum/first_stage_to_stack.yml trains its
+#   first stage at 2 and the 2-block stages at 1 (a stage's `hyperparams`).
 # * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
 #   block in the gripper in 30% of the training episodes (evaluation episodes: none); and
 #   p_start_near_block=0.4: in 40% of the others the open gripper starts just above a

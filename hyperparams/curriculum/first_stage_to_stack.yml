@@ -1,22 +1,28 @@
-# Experimental (issue 13): a trained one-block model (e.g. models/first_stage_residual) carried
-# into 2-block stacking with its replay buffer, in one run.
-# * Every stage is padded to 2 block slots (env_kwargs max_blocks: 2), so the stages share one
-#   observation space and keep_replay_buffer keeps stage 1's data in stage 2.  Every transfer
-#   from the one-block model so far began the 2-block stage with an empty buffer and lost the
-#   one-block skill within ~10k updates (BENCHMARKS.md, tenth session).
-# * Stage 1 is the paper's first stage, padded.  Started with -i from a model that has it and
-#   -params critic_warmup_steps:10000 (the actor and alpha stay as loaded for the first 10k
-#   updates), the loaded policy collects until the first evaluation, which re-measures it,
-#   so the 2-block stage starts with a buffer of one-block episodes of a policy that solves
-#   them.  (Not learning_starts: SB3 collects with random actions until learning_starts.)
-# * Stage 2 draws 1 or 2 blocks per episode (one-block rehearsal in about half of them) under
-#   the stack-True incremental reward with partial_stacks_supported_next.yml's starts; its
-#   threshold is the paper's 2-block stack-True env, standard start.  With one block,
+# Experimental (issue 13): from random weights through the paper's first stage into 2-block
+# stacking, then 3 blocks, with one replay buffer all the way (runs P1, P1F; BENCHMARKS.md):
+#     python -m sb3_blocks.train --curriculum hyperparams/curriculum/first_stage_to_stack.yml \
+#         -f RUNS --save-freq 10000 -n 3000000
+# * Stages are counted from 1 here, from 0 by --start-stage.
+# * Every stage is padded (env_kwargs max_blocks), so keep_replay_buffer carries the buffer
+#   into each next stage: the 2-slot stages share one observation space, and the 3-slot
+#   stages take the 2-slot buffer re-padded (sb3_blocks/training/slots.py).  Every transfer
+#   from a one-block model so far began the 2-block stage with an empty buffer and lost the
+#   one-block skill within ~10k updates (tenth session); with the first stage's buffer it
+#   stays (0.94-0.98 on one block; twelfth session).
+# * Stage 1 is the paper's first stage, padded, at train_freq 2 (one gradient step per two
+#   env steps); the later stages train at sac.yml's 1.  Run P1 passed stage 1 at 2 in 200k
+#   env steps and 1.16 core-hours, run RF at 1 in 230k and ~2 core-hours; in the 2-block
+#   stage P1's fork at 1 (P1F) reached 0.11-0.16 where P1 at 2 stayed at 0.00-0.07.
+# * Stage 2 draws 1 or 2 blocks per episode (one-block rehearsal in about half of them)
+#   under the stack-True incremental reward with partial_stacks_supported_next.yml's starts;
+#   its threshold is the paper's 2-block stack-True env, standard start.  With one block,
 #   p_start_at_goal starts the block at its goal (an episode that teaches to leave it there).
 # * Stages 3 and 4 go on to 3 blocks as seed 000 section 6.3 does (stack False, then stack
-#   True), 1 to 3 blocks per episode with the same starts.  They are padded to 3 slots; the
-#   buffer of the 2-slot stages is re-padded to 3 at the advance (sb3_blocks/training/slots.py),
-#   so it carries over as before.  Not yet run: no model has passed stage 2 (BENCHMARKS.md).
+#   True), 1 to 3 blocks per episode with the same starts.  Not yet run: no model has passed
+#   stage 2.
+# * Starting from a trained one-block model instead (-i, with -params
+#   critic_warmup_steps:10000 so that the loaded policy collects the first buffer) only slowed
+#   the loss of its skill (run T3: 0.74 -> 0.32 on one block over 90k updates).
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
@@ -25,6 +31,7 @@ env_kwargs: {max_blocks: 2}
 stages:
   - name: 1 block, stack False (padded)
     env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    hyperparams: {train_freq: 2}
   - name: 1 or 2 blocks, stack True, partial stacks
     env: FetchBlockConstruction_1to2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     env_kwargs: {p_start_at_goal: 0.5, gripper_away: false, supported_only: true, help_next_block: true}

@@ -13,6 +13,7 @@ A curriculum file (YAML)::
         env: FetchBlockConstruction_1Blocks_IncrementalReward_..._SingletowerCase-v1
         env_kwargs: {p_start_in_gripper: 0.5}   # training env only
         eval_env: ...          # optional, default: env (with the curriculum's env_kwargs)
+        hyperparams: {train_freq: 2}            # optional, this stage's steps only
 
 Any key but ``stages`` is optional.  A one-stage file whose env draws the number of blocks
 per episode (``1to{B}Blocks``) is the diversified batching of Azize 2021 (section 5.4).  A run without a
@@ -34,7 +35,31 @@ from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
 
 CURRICULUM_KEYS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "env_kwargs", "stages")
-STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs")
+STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams")
+#: Algorithm settings a stage may change for its own steps (``hyperparams``), with the check
+#: each value must pass; the others shape the model and stay the run's.
+STAGE_HYPERPARAMS = {
+    "train_freq": "a positive integer (env steps between updates)",
+    "gradient_steps": "a positive integer",
+    "batch_size": "a positive integer",
+    "learning_rate": "a positive number",
+}
+
+
+def _check_stage_hyperparams(values: Any, where: str) -> Dict[str, Any]:
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: hyperparams must be a mapping, e.g. {{train_freq: 2}}")
+    unknown = sorted(set(values) - set(STAGE_HYPERPARAMS))
+    if unknown:
+        raise ConfigError(
+            f"{where}: hyperparams {unknown} cannot change per stage; valid: {', '.join(STAGE_HYPERPARAMS)}"
+        )
+    for key, value in values.items():
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        whole = number and (key == "learning_rate" or float(value).is_integer())
+        if not (whole and value > 0):
+            raise ConfigError(f"{where}: hyperparams {key} must be {STAGE_HYPERPARAMS[key]}, got {value!r}")
+    return {key: value if key == "learning_rate" else int(value) for key, value in values.items()}
 
 
 @dataclasses.dataclass
@@ -46,6 +71,9 @@ class Stage:
     :param env_kwargs: constructor arguments of the training env
     :param eval_env: env id to evaluate on (default: ``env``)
     :param eval_env_kwargs: constructor arguments of the evaluation env
+    :param hyperparams: algorithm settings for this stage's steps only
+        (:data:`STAGE_HYPERPARAMS`: ``train_freq``, ``gradient_steps``, ``batch_size``,
+        ``learning_rate``); a stage without one uses the run's value
     """
 
     env: str
@@ -53,6 +81,7 @@ class Stage:
     env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     eval_env: Optional[str] = None
     eval_env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.name = self.name or self.env
@@ -134,6 +163,7 @@ class Curriculum:
                     env_kwargs={**common, **(raw.get("env_kwargs") or {})},
                     eval_env=raw.get("eval_env"),
                     eval_env_kwargs={**common, **(raw.get("eval_env_kwargs") or {})},
+                    hyperparams=_check_stage_hyperparams(raw.get("hyperparams") or {}, f"stage {i} of {path}"),
                 )
             )
         options = {k: data[k] for k in ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer") if k in data}

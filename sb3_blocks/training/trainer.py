@@ -17,6 +17,7 @@ with a :class:`TrainArgs` too.  A run folder holds::
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import os
 import re
 import shutil
@@ -48,7 +49,7 @@ from sb3_blocks.training.config import (
     select_entry,
     with_network,
 )
-from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
+from sb3_blocks.training.curriculum import STAGE_HYPERPARAMS, Curriculum, CurriculumCallback, Stage
 from sb3_blocks.training.logs import run_logger
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 from sb3_blocks.training.slots import widen_buffer, widening_problem
@@ -286,6 +287,29 @@ class Trainer:
             )
             self._write_history()
 
+    def _apply_stage_hyperparams(self) -> None:
+        """Give the model the current stage's ``hyperparams`` and, for the settings it leaves
+        alone, the run's values (an earlier stage may have changed them)."""
+        defaults = {}  # the algorithm's own defaults, from the first class that names them
+        for cls in reversed(self.algo_class.__mro__):
+            for name, parameter in inspect.signature(cls).parameters.items():
+                if name in STAGE_HYPERPARAMS and parameter.default is not inspect.Parameter.empty:
+                    defaults[name] = parameter.default
+        values = {}
+        for key in STAGE_HYPERPARAMS:
+            value = self.current.hyperparams.get(key, self.algo_kwargs.get(key, defaults[key]))
+            values[key] = tuple(value) if isinstance(value, list) else value
+        model = self.model
+        model.train_freq = values["train_freq"]
+        model._convert_train_freq()
+        model.gradient_steps = values["gradient_steps"]
+        model.batch_size = values["batch_size"]
+        model.learning_rate = values["learning_rate"]
+        model._setup_lr_schedule()
+        if self.current.hyperparams:
+            settings = ", ".join(f"{key} {value}" for key, value in self.current.hyperparams.items())
+            self._log(f"stage {self.stage} trains with {settings}")
+
     def on_evaluation(self, result: Dict[str, float]) -> None:
         """Record an evaluation in the stage history; keep the best model."""
         step = int(self.model.num_timesteps)
@@ -360,6 +384,7 @@ class Trainer:
             if env is not None:
                 env.close()
         self._begin_stage()
+        self._apply_stage_hyperparams()
         self.save_checkpoint()
         return True
 
@@ -425,6 +450,7 @@ class Trainer:
     def run(self) -> Path:
         """Train until the budget is spent or the curriculum is complete."""
         self._begin_stage()
+        self._apply_stage_hyperparams()
         self._log(
             f"training {self.algo_class.__name__} in {self.run_dir}: stage {self.stage} ({self.current.name}), "
             f"step {self.model.num_timesteps} of {self.total_timesteps}, evaluating every "

@@ -1,0 +1,114 @@
+"""A curriculum stage's own algorithm settings (``hyperparams``), e.g. a first stage at
+``train_freq: 2`` before the 2-block stages at 1 (BENCHMARKS.md, twelfth session)."""
+
+import pytest
+import yaml
+
+from sb3_blocks.train import main
+from sb3_blocks.training import checkpoint as ckpt
+from sb3_blocks.training.config import ConfigError
+from sb3_blocks.training.curriculum import Curriculum
+from sb3_blocks.training.trainer import TrainArgs, Trainer, resume, start
+from tests.training.helpers import ENV1, ENV2, cli_args, write_conf, write_curriculum
+
+FIRST = {"train_freq": 2, "gradient_steps": 3, "batch_size": 8, "learning_rate": 0.01}
+
+
+def settings(model):
+    return {
+        "train_freq": model.train_freq.frequency,
+        "gradient_steps": model.gradient_steps,
+        "batch_size": model.batch_size,
+        "learning_rate": model.lr_schedule(1.0),
+        "optimizer_lr": model.actor.optimizer.param_groups[0]["lr"],
+        "updates": model._n_updates,
+    }
+
+
+def two_stages(tmp_path, first=FIRST):
+    stages = [
+        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}, "hyperparams": first},
+        {"name": "two", "env": ENV2},
+    ]
+    return write_curriculum(
+        tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150, env_kwargs={"max_blocks": 2}
+    )
+
+
+def test_a_stage_trains_with_its_settings_and_the_next_with_the_runs(tmp_path, monkeypatch, capsys):
+    args = TrainArgs(
+        curriculum=str(two_stages(tmp_path)),
+        n_timesteps=300,
+        conf_file=str(write_conf(tmp_path, learning_rate=0.002)),
+        log_folder=str(tmp_path / "logs"),
+        verbose=1,
+        save_freq=0,
+    )
+    trainer = start(args)
+    seen = {}
+    original = Trainer._advance
+
+    def advance(self):
+        seen["first"] = settings(self.model)
+        result = original(self)
+        seen["second"] = settings(self.model)
+        return result
+
+    monkeypatch.setattr(Trainer, "_advance", advance)
+    trainer.run()
+    first, second, end = seen["first"], seen["second"], settings(trainer.model)
+    assert {k: first[k] for k in FIRST} == FIRST and first["optimizer_lr"] == 0.01
+    # 3 updates after each 2-step rollout that ends past learning_starts (120): at 122, 124,
+    # ..., 148 (the rollout that ends the stage at 150 stops before its update)
+    assert first["updates"] == 3 * len(range(122, 150, 2))
+    # stage two is back to the run's settings (the config file's, then SB3's defaults)
+    assert {k: second[k] for k in FIRST} == {
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "batch_size": 16,
+        "learning_rate": 0.002,
+    }
+    assert end["optimizer_lr"] == 0.002 and end["updates"] - second["updates"] == 300 - 150
+    assert (
+        "stage 0 trains with batch_size 8, gradient_steps 3, learning_rate 0.01, train_freq 2"
+        in capsys.readouterr().out
+    )
+
+
+def test_a_resumed_run_goes_on_with_its_stage_settings(tmp_path):
+    """The settings live in the run's config.yml, so --resume applies them again, also where
+    the checkpoint's model was saved with other values."""
+    args = cli_args(tmp_path, "--curriculum", str(two_stages(tmp_path)), "-n", "100", "--save-freq", "50")
+    assert main(args) == 0
+    run = next((tmp_path / "logs" / "sac").iterdir())
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["curriculum"]["stages"][0]["hyperparams"] == FIRST
+    assert config["curriculum"]["stages"][1]["hyperparams"] == {}
+    trainer = resume(TrainArgs(resume=str(run), n_timesteps=20, verbose=0))
+    trainer.model.train_freq, trainer.model.batch_size = 1, 256  # as if saved otherwise
+    trainer.model._convert_train_freq()
+    trainer.run()
+    assert {k: settings(trainer.model)[k] for k in FIRST} == FIRST
+    assert ckpt.read_state(ckpt.latest_checkpoint(run))["stage"] == 0
+
+
+@pytest.mark.parametrize(
+    "first, message",
+    [
+        ({"gamma": 0.9}, "hyperparams ['gamma'] cannot change per stage; valid: train_freq, gradient_steps"),
+        ({"train_freq": 0}, "hyperparams train_freq must be a positive integer (env steps between updates), got 0"),
+        ({"batch_size": 1.5}, "hyperparams batch_size must be a positive integer, got 1.5"),
+        ({"gradient_steps": True}, "hyperparams gradient_steps must be a positive integer, got True"),
+        ({"learning_rate": "1e-3"}, "hyperparams learning_rate must be a positive number, got '1e-3'"),
+        ([2], "hyperparams must be a mapping, e.g. {train_freq: 2}"),
+    ],
+)
+def test_bad_stage_settings_are_one_line_naming_the_stage(tmp_path, capsys, first, message):
+    path = two_stages(tmp_path, first)
+    with pytest.raises(ConfigError, match="stage 0 of") as error:
+        Curriculum.from_file(str(path))
+    assert message in str(error.value)
+    assert main(cli_args(tmp_path, "--curriculum", str(path))) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "logs").exists()
