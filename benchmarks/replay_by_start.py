@@ -33,7 +33,8 @@ def classify(path: str, fraction: float) -> Tuple[int, Dict[Tuple[str, str], Lis
     """``(episodes read, {(at goal, start kind): [placed per block of each episode]})``.
 
     :param path: a ``replay_buffer.pkl`` of a HER run with one env
-    :param fraction: the last share of the stored episodes to read
+    :param fraction: the newest share of the stored episodes to read (by age, also when
+        the buffer is full and its newest entries lie before its oldest)
     """
     with open(path, "rb") as file:
         buffer = pickle.load(file)  # noqa: S301  (a checkpoint of one's own run)
@@ -43,13 +44,16 @@ def classify(path: str, fraction: float) -> Tuple[int, Dict[Tuple[str, str], Lis
     achieved = buffer.next_observations["achieved_goal"][:size, 0]
     starts, lengths = buffer.ep_start[:size, 0], buffer.ep_length[:size, 0]
     n = (obs.shape[1] - ROBOT_DIM) // BLOCK_DIM
-    firsts = np.flatnonzero(np.arange(size) == starts)
+    # A full buffer is a ring whose oldest entry is at pos: order the episodes by age.
+    age = (np.arange(size) - (buffer.pos if buffer.full else 0)) % size
+    firsts = np.flatnonzero((np.arange(size) == starts) & (lengths > 0))  # ended episodes
+    firsts = firsts[np.argsort(age[firsts], kind="stable")]
     firsts = firsts[int(len(firsts) * (1 - fraction)) :]
     classes: Dict[Tuple[str, str], List[np.ndarray]] = {}
     for first in firsts:
-        last = first + lengths[first] - 1
-        if last >= size:
-            continue  # an episode the ring buffer has partly overwritten
+        if age[first] + lengths[first] > size:
+            continue  # runs past the newest entry: not a whole episode
+        last = (first + lengths[first] - 1) % size
         grip = obs[first, :3]
         blocks = obs[first, ROBOT_DIM:].reshape(n, BLOCK_DIM)[:, :3]
         goals = desired[first, :-GOAL_DIM].reshape(n, GOAL_DIM)
