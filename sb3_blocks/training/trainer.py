@@ -348,38 +348,37 @@ class Trainer:
         old_env, old_eval = self.env, self.eval_env
         self._open_envs()
         assert self.env is not None
+        buffer = self.model.replay_buffer
         same_spaces = (
             self.env.observation_space == self.model.observation_space
             and self.env.action_space == self.model.action_space
         )
+        # The buffer carries over into the same spaces, or (HER) into more padded block slots.
+        widen = (
+            not same_spaces
+            and isinstance(buffer, HerReplayBuffer)
+            and self.env.action_space == self.model.action_space
+            and widening_problem(buffer.observation_space, self.env.observation_space) is None
+        )
+        keep = self.curriculum.keep_replay_buffer and (same_spaces or widen)
         if same_spaces:
-            buffer = self.model.replay_buffer
-            keep = self.curriculum.keep_replay_buffer
-            if keep and isinstance(buffer, HerReplayBuffer):
-                hand_over(buffer, self.env)
             self.model.set_env(self.env)
-            if not keep:
-                self._fresh_buffer()
-                self._delay_learning()
         else:
-            buffer = self.model.replay_buffer
-            carry = (
-                self.curriculum.keep_replay_buffer
-                and isinstance(buffer, HerReplayBuffer)
-                and self.env.action_space == self.model.action_space
-                and widening_problem(buffer.observation_space, self.env.observation_space) is None
-            )
             model: Any = self.new_model(self.env)
             transfer_state(self.model, model)
             model.set_logger(self.model.logger)
             self.model = model
-            if carry:  # a stage padded to more block slots: the same episodes, re-padded
+        if keep:
+            if widen:
                 widen_buffer(buffer, self.env.observation_space)
-                hand_over(buffer, self.env)
-                model.replay_buffer = buffer
                 self._log(f"replay buffer widened to {block_slots(self.env.observation_space)[0]} block slots")
-            else:
-                self._delay_learning()
+            if isinstance(buffer, HerReplayBuffer):
+                hand_over(buffer, self.env)
+            self.model.replay_buffer = buffer
+        else:
+            if same_spaces:
+                self._fresh_buffer()
+            self._delay_learning()
         for env in (old_env, old_eval):
             if env is not None:
                 env.close()

@@ -491,25 +491,35 @@ def test_trained_agent_that_does_not_fit_is_one_line_and_leaves_nothing(tmp_path
 ENV_1TO2 = ENV2.replace("_2Blocks_", "_1to2Blocks_")
 
 
+def run_1to2_blocks(tmp_path):
+    """A 300-step run of 1 or 2 blocks padded to 2 slots: its folder and its saved buffer."""
+    assert main(cli_args(tmp_path, "--env", ENV_1TO2, "-n", "300", "--eval-freq", "1000")) == 0
+    first = only_run(tmp_path)
+    return first, load_from_pkl(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
+
+
+def start_with_buffer(tmp_path, first, env, max_blocks, conf=None, **kwargs):
+    """A new run on ``env`` padded to ``max_blocks``, started with ``first``'s buffer."""
+    args = TrainArgs(
+        env=env,
+        env_kwargs={"max_blocks": max_blocks},
+        conf_file=str(conf or write_conf(tmp_path)),
+        log_folder=str(tmp_path / "second"),
+        replay_buffer=str(first),
+        save_freq=0,
+        **{"verbose": 0, **kwargs},
+    )
+    return start(args)
+
+
 def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tmp_path, capsys):
     """-i MODEL --replay-buffer RUN: a 1-or-2-block run's buffer (padded to 2 slots) goes on
     into a 2-block run padded the same way, its episodes intact and its HER rewards now
     computed by the new run's env."""
-    assert main(cli_args(tmp_path, "--env", ENV_1TO2, "-n", "300", "--eval-freq", "1000")) == 0
-    first = only_run(tmp_path)
-    saved = load_from_pkl(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
-    args = TrainArgs(
-        env=ENV2,
-        env_kwargs={"max_blocks": 2},
-        n_timesteps=100,
-        conf_file=str(write_conf(tmp_path)),
-        log_folder=str(tmp_path / "second"),
-        trained_agent=str(first / "model.zip"),
-        replay_buffer=str(first),
-        verbose=1,
-        save_freq=0,
+    first, saved = run_1to2_blocks(tmp_path)
+    trainer = start_with_buffer(
+        tmp_path, first, ENV2, 2, n_timesteps=100, trained_agent=str(first / "model.zip"), verbose=1
     )
-    trainer = start(args)
     buffer = trainer.model.replay_buffer
     assert buffer.size() == saved.size() == 300 and buffer.env is trainer.model.env
     for key in ("observation", "block_mask", "desired_goal"):
@@ -524,20 +534,9 @@ def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tm
 def test_replay_buffer_of_fewer_slots_is_widened_to_a_run_padded_to_more(tmp_path, capsys):
     """--replay-buffer of a run padded to 2 slots into a 3-block run padded to 3: the buffer
     is re-padded (a 2-block stage's data into a 3-block stage)."""
-    assert main(cli_args(tmp_path, "--env", ENV_1TO2, "-n", "300", "--eval-freq", "1000")) == 0
-    first = only_run(tmp_path)
-    saved = load_from_pkl(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
-    args = TrainArgs(
-        env=ENV2.replace("_2Blocks_", "_3Blocks_"),
-        env_kwargs={"max_blocks": 3},
-        n_timesteps=60,
-        conf_file=str(write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)),
-        log_folder=str(tmp_path / "second"),
-        replay_buffer=str(first),
-        verbose=0,
-        save_freq=0,
-    )
-    trainer = start(args)
+    first, saved = run_1to2_blocks(tmp_path)
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)
+    trainer = start_with_buffer(tmp_path, first, ENV2.replace("_2Blocks_", "_3Blocks_"), 3, n_timesteps=60, conf=conf)
     buffer = trainer.model.replay_buffer
     assert buffer.size() == 300 and buffer.observation_space == trainer.model.observation_space
     np.testing.assert_array_equal(
