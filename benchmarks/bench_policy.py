@@ -25,7 +25,9 @@ Variants:
 
 It prints a markdown table (ms per gradient step, and each variant's rate relative to the
 MLP: ``mlp ms / variant ms``, so > 1 means faster than the MLP) and the latency of one
-``policy.predict`` on a single observation (the acting cost).
+``policy.predict`` on a single observation (the acting cost).  ``--graph-build`` adds, for
+each graph variant, the time of the five node-graph builds a step makes (one per pass)
+against the step: what building the graph once per batch could save at most.
 
 Example (the full table; a smoke run: ``--n-blocks 2 --batch 32 --steps 3``)::
 
@@ -44,6 +46,7 @@ import torch
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.preprocessing import preprocess_obs
 
 import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
@@ -169,6 +172,43 @@ def count_flops(model: SAC, batch: int) -> float:
     return counter.get_total_flops() / 1e9
 
 
+def time_graph_builds(model: SAC, batch: int, steps: int, repeats: int) -> Dict[str, float]:
+    """Median milliseconds of the five node-graph builds (:class:`~sb3_blocks.models.graph.BlockGraph`)
+    of one GraphSAC step, and of the step itself, timed in turns on a graph variant.
+
+    A step builds the graph five times, as its passes do: the actor and the target critics on
+    ``next_obs`` (no grad), the critics, the actor and the critics again on ``obs``.  The
+    builds are timed on one sampled batch, in training mode (the input normaliser, where on,
+    updates its statistics as it does in the step).  One shared build per batch would save
+    at most the difference between five builds and one."""
+    policy = model.policy
+    data = model.replay_buffer.sample(batch)
+    obs, next_obs, actions = data.observations, data.next_observations, data.actions
+    actor_graph, critic_graph, target_graph = (
+        policy.actor.features_extractor.graph,
+        policy.critic.graph,
+        policy.critic_target.graph,
+    )
+
+    def builds() -> None:
+        with torch.no_grad():
+            actor_graph(preprocess_obs(next_obs, policy.observation_space))
+            target_graph(preprocess_obs(next_obs, policy.observation_space), actions)
+        critic_graph(preprocess_obs(obs, policy.observation_space), actions)
+        actor_graph(preprocess_obs(obs, policy.observation_space))
+        critic_graph(preprocess_obs(obs, policy.observation_space), actions)
+
+    policy.set_training_mode(True)
+    build_ms, step_ms = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            builds()
+        build_ms.append((time.perf_counter() - start) / steps * 1e3)
+        step_ms.append(time_steps(model, batch, steps))
+    return {"builds": statistics.median(build_ms), "step": statistics.median(step_ms)}
+
+
 def time_predict(model: SAC, n_blocks: int, calls: int) -> float:
     """Median milliseconds of one deterministic ``predict`` on a single observation."""
     env = FetchBlockConstructionEnv(n_blocks=n_blocks)
@@ -204,6 +244,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--flops", action="store_true", help="also count each variant's matmul GFLOP per gradient step")
+    parser.add_argument(
+        "--graph-build",
+        action="store_true",
+        help="also time, for each graph variant, the five node-graph builds of a step against the step",
+    )
     args = parser.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -211,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for name in variants:
         _variant_args(name)  # fail early on a typo
     buffer_size = max(args.batch)
-    rows, latency, flops = [], [], []
+    rows, latency, flops, graph_builds = [], [], [], []
     for n_blocks in args.n_blocks:
         models = {name: make_model(name, n_blocks, buffer_size, args.device, args.seed) for name in variants}
         for batch in args.batch:
@@ -222,6 +267,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         for name in variants:
             with use_attention_kernel(_kernel(name)):
                 latency[-1][1][name] = time_predict(models[name], n_blocks, args.predict_calls)
+        if args.graph_build:
+            for name in variants:
+                if name.startswith("graph") and name != "graph-pyg":  # graph-pyg builds edge lists instead
+                    for batch in args.batch:
+                        with use_attention_kernel(_kernel(name)):
+                            timed = time_graph_builds(models[name], batch, args.steps, args.repeats)
+                        graph_builds.append((n_blocks, batch, name, timed))
         if args.flops:
             flops.append((n_blocks, {}))
             for name in variants:
@@ -251,6 +303,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     print("|" + "---|" * (len(variants) + 1))
     for n_blocks, ms in latency:
         print(f"| {n_blocks} | " + " | ".join(f"{ms[v]:.3f}" for v in variants) + " |")
+    if graph_builds:
+        print("\nNode-graph builds (`BlockGraph`) per gradient step: five, one per pass (median ms, timed in turns)\n")
+        print_table(
+            ["N", "batch", "variant", "5 builds ms", "step ms", "share of the step", "saved by one build, at most"],
+            (
+                [str(n), str(b), name, f"{t['builds']:.3f}", f"{t['step']:.2f}", f"{t['builds'] / t['step']:.1%}"]
+                + [f"{0.8 * t['builds'] / t['step']:.1%}"]
+                for n, b, name, t in graph_builds
+            ),
+        )
     if flops:
         print(f"\nMatmul GFLOP per gradient step at batch {args.batch[0]} (torch's FlopCounterMode)\n")
         print("| N | " + " | ".join(variants) + " |")
