@@ -1,5 +1,5 @@
 # Experimental (issue 13): from random weights through the paper's first stage into 2-block
-# stacking, then 3 blocks, with one replay buffer all the way (runs P1, P1F; BENCHMARKS.md):
+# stacking, then 3 blocks, with one replay buffer all the way (runs P1, P1F, P1FS; BENCHMARKS.md):
 #     python -m sb3_blocks.train --curriculum hyperparams/curriculum/first_stage_to_stack.yml \
 #         -f RUNS --save-freq 10000 -n 3000000
 # * Stages are counted from 1 here, from 0 by --start-stage.
@@ -17,9 +17,15 @@
 #   under the stack-True incremental reward with partial_stacks_supported_next.yml's starts;
 #   its threshold is the paper's 2-block stack-True env, standard start.  With one block,
 #   p_start_at_goal starts the block at its goal (an episode that teaches to leave it there).
-# * Stages 3 and 4 go on to 3 blocks as seed 000 section 6.3 does (stack False, then stack
-#   True), 1 to 3 blocks per episode with the same starts.  Not yet run: no model has passed
-#   stage 2.
+#   Only a quarter of its episodes start with both blocks off their goals, and there run P1F
+#   plateaued at 0.11-0.16: so it ends after 150k env steps (max_steps; P1F ran 156.5k).
+# * Stage 3 is that start in three quarters of the episodes (2 blocks in every one,
+#   p_start_at_goal 0.25): run P1FS, P1F's fork at 156.5k, rose from 0.16 to 0.41-0.54 on
+#   the curriculum's evaluations within 170k env steps (0.50 on 100 fresh standard starts
+#   at 149k, one seed).  Stages 2 and 3 have not yet run in one run from random weights.
+# * Stages 4 and 5 go on to 3 blocks as seed 000 section 6.3 does (stack False, then stack
+#   True), 3 blocks in every episode with stage 3's share of standard starts.  Not yet run:
+#   no model has passed stage 3.
 # * Starting from a trained one-block model instead (-i, with -params
 #   critic_warmup_steps:10000 so that the loaded policy collects the first buffer) only slowed
 #   the loss of its skill (run T3: 0.74 -> 0.32 on one block over 90k updates).
@@ -36,13 +42,18 @@ stages:
     env: FetchBlockConstruction_1to2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     env_kwargs: {p_start_at_goal: 0.5, gripper_away: false, supported_only: true, help_next_block: true}
     eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
-  - name: 1 to 3 blocks, stack False, partial stacks
-    env: FetchBlockConstruction_1to3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
-    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.5, gripper_away: false, help_next_block: true}
+    max_steps: 150000
+  - name: 2 blocks, stack True, standard starts in 3/4
+    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+  - name: 3 blocks, stack False, standard starts in 3/4
+    env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, help_next_block: true}
     eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     eval_env_kwargs: {max_blocks: 3}
-  - name: 1 to 3 blocks, stack True, partial stacks
-    env: FetchBlockConstruction_1to3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
-    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.5, gripper_away: false, supported_only: true, help_next_block: true}
+  - name: 3 blocks, stack True, standard starts in 3/4
+    env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
     eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     eval_env_kwargs: {max_blocks: 3}

@@ -14,6 +14,7 @@ A curriculum file (YAML)::
         env_kwargs: {p_start_in_gripper: 0.5}   # training env only
         eval_env: ...          # optional, default: env (with the curriculum's env_kwargs)
         hyperparams: {train_freq: 2}            # optional, this stage's steps only
+        max_steps: 150000      # optional: go on to the next stage after this many env steps
 
 Any key but ``stages`` is optional.  A one-stage file whose env draws the number of blocks
 per episode (``1to{B}Blocks``) is the diversified batching of Azize 2021 (section 5.4).  A run without a
@@ -35,7 +36,7 @@ from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
 
 CURRICULUM_KEYS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "env_kwargs", "stages")
-STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams")
+STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams", "max_steps")
 #: Algorithm settings a stage may change for its own steps (``hyperparams``), with the check
 #: each value must pass; the others shape the model and stay the run's.
 STAGE_HYPERPARAMS = {
@@ -74,6 +75,11 @@ class Stage:
     :param hyperparams: algorithm settings for this stage's steps only
         (:data:`STAGE_HYPERPARAMS`: ``train_freq``, ``gradient_steps``, ``batch_size``,
         ``learning_rate``); a stage without one uses the run's value
+    :param max_steps: env steps after which the stage ends whatever its success (it ends
+        earlier if it passes the threshold); ``None``: only the threshold ends it.  A stage
+        that prepares the next rather than being an end in itself, e.g. partial stacks
+        before the standard start (Azize 2021, section 6.3, added stages where a transition
+        was too hard)
     """
 
     env: str
@@ -82,10 +88,14 @@ class Stage:
     eval_env: Optional[str] = None
     eval_env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    max_steps: Optional[int] = None
 
     def __post_init__(self) -> None:
         self.name = self.name or self.env
         self.eval_env = self.eval_env or self.env
+        steps = self.max_steps
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+            raise ConfigError(f"stage {self.name!r}: max_steps must be a positive integer (env steps), got {steps!r}")
 
 
 @dataclasses.dataclass
@@ -156,6 +166,9 @@ class Curriculum:
                     parse_env_id(raw["eval_env"])
             except ValueError as error:
                 raise ConfigError(f"stage {i} of {path}: {error}") from error
+            max_steps = raw.get("max_steps")
+            if isinstance(max_steps, float) and max_steps.is_integer():  # 1.5e5 in YAML is a float
+                max_steps = int(max_steps)
             stages.append(
                 Stage(
                     env=raw["env"],
@@ -164,6 +177,7 @@ class Curriculum:
                     eval_env=raw.get("eval_env"),
                     eval_env_kwargs={**common, **(raw.get("eval_env_kwargs") or {})},
                     hyperparams=_check_stage_hyperparams(raw.get("hyperparams") or {}, f"stage {i} of {path}"),
+                    max_steps=max_steps,
                 )
             )
         options = {k: data[k] for k in ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer") if k in data}
@@ -187,10 +201,12 @@ class CurriculumCallback(EvalCallback):
     returning False, e.g. an Optuna pruner); and stops ``learn()`` with :attr:`advance` set
     when the success rate reaches the threshold.  SB3's best-by-return model is not written:
     the trainer keeps the best by (stage, success, return).  Also writes the periodic
-    checkpoints.
+    checkpoints, and stops ``learn()`` with :attr:`advance` set when the stage has spent its
+    ``max_steps`` (:attr:`ended_by` says which rule ended it).
 
     :param trainer: the object that owns the run (``eval_env``, ``curriculum``, ``n_envs``,
-        ``last_eval_step``, ``run_dir``, ``on_evaluation``, ``save_checkpoint``)
+        ``last_eval_step``, ``run_dir``, ``on_evaluation``, ``save_checkpoint``,
+        ``stage_end_step``)
     :param save_freq: env steps between checkpoints (0: only at stage ends and the end)
     :param callback_after_eval: called after every evaluation; False ends the run
     :param verbose: SB3 verbosity
@@ -217,8 +233,10 @@ class CurriculumCallback(EvalCallback):
         )
         self.trainer = trainer
         self.save_freq = save_freq
-        #: Whether the last ``learn()`` stopped because the stage passed.
+        #: Whether the last ``learn()`` stopped because the stage ended.
         self.advance = False
+        #: What ended it: ``"threshold"`` or ``"max_steps"`` (``None`` while it runs).
+        self.ended_by: Optional[str] = None
         #: Success rate of the last evaluation.
         self.last_success_rate = 0.0
         #: Whether ``callback_after_eval`` ended the run.
@@ -262,6 +280,7 @@ class CurriculumCallback(EvalCallback):
     def _on_training_start(self) -> None:
         super()._on_training_start()
         self.advance = False
+        self.ended_by = None
         # EvalCallback evaluates when n_calls % eval_freq == 0: count from the last evaluation.
         self.n_calls = (self.num_timesteps - self.trainer.last_eval_step) // self.model.n_envs
         if self._last_save is None:
@@ -276,6 +295,10 @@ class CurriculumCallback(EvalCallback):
         if self.save_freq and self.num_timesteps - self._last_save >= self.save_freq:
             self._last_save = self.num_timesteps
             self.trainer.save_checkpoint()
+        end = self.trainer.stage_end_step
+        if end is not None and self.num_timesteps >= end:
+            self.advance, self.ended_by = True, "max_steps"
+            return False
         return True
 
     def _on_event(self) -> bool:
@@ -293,6 +316,6 @@ class CurriculumCallback(EvalCallback):
             return False
         threshold = self.trainer.curriculum.threshold
         if threshold is not None and self.last_success_rate >= threshold:
-            self.advance = True
+            self.advance, self.ended_by = True, "threshold"
             return False
         return True

@@ -187,6 +187,8 @@ class Trainer:
         #: run (e.g. an Optuna pruner).  See :attr:`stopped_by_callback`.
         self.callback_after_eval: Optional[BaseCallback] = None
         self.stopped_by_callback = False
+        #: What ended the last stage's ``learn()``: ``"threshold"``, ``"max_steps"`` or ``None``.
+        self.stage_ended_by: Optional[str] = None
         #: True when Ctrl-C (``KeyboardInterrupt``) ended the run; the run then still writes a
         #: checkpoint and ``model.zip`` at the step it reached, as a finished one does.
         self.interrupted = False
@@ -287,6 +289,15 @@ class Trainer:
             )
             self._write_history()
 
+    @property
+    def stage_end_step(self) -> Optional[int]:
+        """The env step at which the current stage ends by its ``max_steps`` (``None``: only
+        its threshold ends it), counted from the stage's start as the stage history records
+        it, so that a resumed run ends the stage at the same step."""
+        if self.current.max_steps is None:
+            return None
+        return int(self.history[self.stage]["started_at_step"]) + self.current.max_steps
+
     def _apply_stage_hyperparams(self) -> None:
         """Give the model the current stage's ``hyperparams`` and, for the settings it leaves
         alone, the run's values (an earlier stage may have changed them)."""
@@ -336,7 +347,10 @@ class Trainer:
         """Finish the current stage; switch to the next.  False when the curriculum is done."""
         entry = self.history[self.stage]
         entry["completed_at_step"] = int(self.model.num_timesteps)
+        entry["ended_by"] = self.stage_ended_by
         self._write_history()
+        if self.stage_ended_by == "max_steps":
+            self._log(f"stage {self.stage} ({self.current.name}) ends after its max_steps {self.current.max_steps}")
         self._save_stage_model()
         if self.args.save_video:
             self.save_video()
@@ -473,6 +487,7 @@ class Trainer:
                     self._log(f"interrupted at step {self.model.num_timesteps}: saving a checkpoint and model.zip")
                     break
                 self.stopped_by_callback = callback.stopped_by_callback
+                self.stage_ended_by = callback.ended_by
                 if not callback.advance or not self._advance():
                     break
             self.save_checkpoint(force=False)
