@@ -23,9 +23,12 @@
 #   p_start_at_goal 0.25): run P1FS, P1F's fork at 156.5k, rose from 0.16 to 0.41-0.54 on
 #   the curriculum's evaluations within 170k env steps (0.50 on 100 fresh standard starts
 #   at 149k, one seed).  Stages 2 and 3 have not yet run in one run from random weights.
+#   It trains at learning_rate 3e-4 instead of sac.yml's 1e-3: P1FS and its fork P1FS2 rose
+#   from ~0.5-0.7 to 0.76-0.84 on the evaluations within ~70k env steps of that change,
+#   where at 1e-3 they swung by +-0.1 around ~0.5-0.7 (fourteenth session, one seed each).
 # * Stages 4 and 5 go on to 3 blocks as seed 000 section 6.3 does (stack False, then stack
-#   True), 3 blocks in every episode with stage 3's share of standard starts.  Not yet run:
-#   no model has passed stage 3.
+#   True), 3 blocks in every episode with stage 3's share of standard starts and its
+#   learning rate.  Not yet run: no model has passed stage 3.
 # * Starting from a trained one-block model instead (-i, with -params
 #   critic_warmup_steps:10000 so that the loaded policy collects the first buffer) only slowed
 #   the loss of its skill (run T3: 0.74 -> 0.32 on one block over 90k updates).
@@ -47,13 +50,16 @@ stages:
     env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     env_kwargs: {p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
     eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    hyperparams: {learning_rate: 0.0003}
   - name: 3 blocks, stack False, standard starts in 3/4
     env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, help_next_block: true}
     eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     eval_env_kwargs: {max_blocks: 3}
+    hyperparams: {learning_rate: 0.0003}
   - name: 3 blocks, stack True, standard starts in 3/4
     env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
     eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     eval_env_kwargs: {max_blocks: 3}
+    hyperparams: {learning_rate: 0.0003}
