@@ -12,8 +12,9 @@ Without ``--env`` or ``--curriculum`` it runs the curriculum of Azize 2021 (sect
 Config files are found in this order: the path given with ``-conf`` / ``--curriculum``, the
 checkout's top-level ``hyperparams/``, then the copy installed with the package.  At the
 default ``--verbose 1`` a status line (steps, steps/s, episodes, rolling training success,
-stage, ETA) is printed every ``--progress-interval`` seconds.  Ctrl-C ends a run with a
-checkpoint and ``model.zip`` at the step it reached (exit code 130).  Model zips, replay buffers and
+stage, ETA) is printed every ``--progress-interval`` seconds.  Ctrl-C (SIGINT) or SIGTERM
+(``kill PID``) ends a run with a checkpoint and ``model.zip`` at the step it reached (exit code
+130 or 143).  Model zips, replay buffers and
 checkpoints are pickles, and hyperparameter files are evaluated as Python: use only files
 you trust.
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from typing import List, Optional
 
@@ -155,7 +157,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         trainer = make_trainer(train_args)
         trainer.run()
         if trainer.interrupted:
-            return 130  # the shell's code for a run ended by SIGINT; its checkpoint is complete
+            # the shell's code for a run ended by that signal (130 SIGINT, 143 SIGTERM); its checkpoint is complete
+            return 128 + int(trainer.interrupted_by or signal.SIGINT)
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -21,8 +21,11 @@ import inspect
 import os
 import re
 import shutil
+import signal
+import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple, Type
+from typing import Any, Dict, Iterator, List, Optional, Tuple, Type
 
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -189,9 +192,11 @@ class Trainer:
         self.stopped_by_callback = False
         #: What ended the last stage's ``learn()``: ``"threshold"``, ``"max_steps"`` or ``None``.
         self.stage_ended_by: Optional[str] = None
-        #: True when Ctrl-C (``KeyboardInterrupt``) ended the run; the run then still writes a
-        #: checkpoint and ``model.zip`` at the step it reached, as a finished one does.
+        #: True when Ctrl-C (``KeyboardInterrupt``) or SIGTERM ended the run; the run then still
+        #: writes a checkpoint and ``model.zip`` at the step it reached, as a finished one does.
         self.interrupted = False
+        #: The signal that interrupted the run (``signal.SIGINT`` or ``signal.SIGTERM``), else None.
+        self.interrupted_by: Optional[int] = None
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None
         self.eval_env: Optional[VecEnv] = None
@@ -474,22 +479,8 @@ class Trainer:
             self._log(f"replay buffer holds {buffer.size()} transitions")
         status = self.status_callback()
         try:
-            while self.model.num_timesteps < self.total_timesteps:
-                remaining = self.total_timesteps - self.model.num_timesteps
-                callback = self.stage_callback()
-                callbacks: BaseCallback = callback if status is None else CallbackList([callback, status])
-                try:
-                    self.model.learn(
-                        remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
-                    )
-                except KeyboardInterrupt:
-                    self.interrupted = True
-                    self._log(f"interrupted at step {self.model.num_timesteps}: saving a checkpoint and model.zip")
-                    break
-                self.stopped_by_callback = callback.stopped_by_callback
-                self.stage_ended_by = callback.ended_by
-                if not callback.advance or not self._advance():
-                    break
+            with self._sigterm_as_interrupt():
+                self._train_stages(status)
             self.save_checkpoint(force=False)
             self._save_model(self.run_dir / "model.zip")
             if self.args.save_video and not self.interrupted and self.history[self.stage]["completed_at_step"] is None:
@@ -498,6 +489,50 @@ class Trainer:
             self.close()
         self._log(f"done at step {self.model.num_timesteps}: {self.run_dir}")
         return self.run_dir
+
+    @contextmanager
+    def _sigterm_as_interrupt(self) -> Iterator[None]:
+        """While training, SIGTERM (``kill PID``, a scheduler's stop) ends the run as Ctrl-C does.
+
+        Only in the main thread, where Python delivers signals; the previous handler comes back
+        afterwards, so the run's own checkpoint is written without a second SIGTERM handled this way.
+        """
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum: int, frame: Any) -> None:
+            self.interrupted_by = signum
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+
+    def _train_stages(self, status: Optional[BaseCallback]) -> None:
+        """Train stage after stage until the budget ends, the curriculum ends, a callback stops
+        the run or it is interrupted."""
+        while self.model.num_timesteps < self.total_timesteps:
+            remaining = self.total_timesteps - self.model.num_timesteps
+            callback = self.stage_callback()
+            callbacks: BaseCallback = callback if status is None else CallbackList([callback, status])
+            try:
+                self.model.learn(
+                    remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
+                )
+            except KeyboardInterrupt:
+                self.interrupted = True
+                if self.interrupted_by is None:
+                    self.interrupted_by = signal.SIGINT
+                name = signal.Signals(self.interrupted_by).name
+                self._log(f"interrupted at step {self.model.num_timesteps} ({name}): saving a checkpoint and model.zip")
+                break
+            self.stopped_by_callback = callback.stopped_by_callback
+            self.stage_ended_by = callback.ended_by
+            if not callback.advance or not self._advance():
+                break
 
 
 def _split_hyperparams(args: TrainArgs, entry: Dict[str, Any], algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:

@@ -646,7 +646,8 @@ def test_a_callback_after_eval_sees_each_evaluation_and_can_end_the_run(tmp_path
     assert [(e["step"], e["success_rate"]) for e in history] == stop.seen  # recorded before the callback ran
 
 
-def test_ctrl_c_saves_a_checkpoint_and_model_at_the_step_reached_then_resume(tmp_path):
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_model_at_the_step_reached_then_resume(tmp_path, signum, code):
     conf = write_conf(tmp_path, n_timesteps=5000)
     cmd = [sys.executable, "-m", "sb3_blocks.train", "--env", ENV1, "-conf", str(conf), "-f", str(tmp_path / "logs")]
     cmd += ["--save-freq", "200", "--eval-freq", "100000", "--verbose", "1", "--progress-interval", "1000"]
@@ -672,14 +673,14 @@ def test_ctrl_c_saves_a_checkpoint_and_model_at_the_step_reached_then_resume(tmp
         time.sleep(0.2)
     assert run is not None, "no checkpoint within the deadline"
     time.sleep(1.0)
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signum)
     stdout, stderr = process.communicate(timeout=120)
-    assert process.returncode == 130, stderr
+    assert process.returncode == code, stderr
     assert "Traceback" not in stderr, stderr
     latest = ckpt.latest_checkpoint(run)
     step = ckpt.read_manifest(latest)["num_timesteps"]
     assert 200 <= step < 5000, step
-    assert f"interrupted at step {step}" in stdout
+    assert f"interrupted at step {step} ({signal.Signals(signum).name})" in stdout
     model = SAC.load(run / "model.zip", env=make(1, reward_type="Incremental"))
     assert model.num_timesteps == step  # model.zip and the checkpoint are the same step
     assert main(["--resume", str(run), "-n", "100", "--verbose", "0"]) == 0
