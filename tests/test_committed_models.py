@@ -53,3 +53,23 @@ def test_first_stage_residual_was_trained_with_the_shipped_network_and_the_graph
     obs, _ = env.reset(seed=0)
     action, _ = policy.predict(obs, deterministic=True)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1)
+
+
+TWO_BLOCK_STACK = (
+    "FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1"
+)
+
+
+def test_two_block_stack_model_stacks_two_blocks_from_the_standard_start():
+    """models/two_block_stack passed the 2-block stack-True stage (0.93 on the curriculum's
+    100 episodes; 0.89 on 300 fresh ones): on 20 fixed fresh standard starts it builds the
+    tower in most of them, padded to its 2 slots as it was trained."""
+    model = load_model(str(ROOT / "models" / "two_block_stack" / "model.zip"))
+    assert model.num_timesteps == 240_000
+    env = gym.make(TWO_BLOCK_STACK, max_blocks=2)
+    episodes = run_episodes(policy_for(model, env.observation_space), env, n_episodes=20, seed=1000)
+    rate = float(np.mean([e.success for e in episodes]))
+    assert rate >= 0.7, f"models/two_block_stack succeeded in {rate:.2f} of 20 episodes (0.89 expected)"
+    history = yaml.safe_load((ROOT / "models" / "two_block_stack" / "stage_history.json").read_text())
+    assert history[1]["completed_at_step"] == 240_000 and history[1]["success_rate"] >= 0.9
+    assert history[1]["ended_by"] == "threshold"
