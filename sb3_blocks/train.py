@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 from typing import List, Optional
 
@@ -156,9 +155,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         train_args = TrainArgs(**values)
         trainer = make_trainer(train_args)
         trainer.run()
-        if trainer.interrupted:
+        if trainer.interrupted_by is not None:
             # the shell's code for a run ended by that signal (130 SIGINT, 143 SIGTERM); its checkpoint is complete
-            return 128 + int(trainer.interrupted_by or signal.SIGINT)
+            return 128 + int(trainer.interrupted_by)
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

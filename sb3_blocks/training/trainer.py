@@ -192,10 +192,8 @@ class Trainer:
         self.stopped_by_callback = False
         #: What ended the last stage's ``learn()``: ``"threshold"``, ``"max_steps"`` or ``None``.
         self.stage_ended_by: Optional[str] = None
-        #: True when Ctrl-C (``KeyboardInterrupt``) or SIGTERM ended the run; the run then still
-        #: writes a checkpoint and ``model.zip`` at the step it reached, as a finished one does.
-        self.interrupted = False
-        #: The signal that interrupted the run (``signal.SIGINT`` or ``signal.SIGTERM``), else None.
+        #: The signal that interrupted the run (``signal.SIGINT`` or ``signal.SIGTERM``), else
+        #: None; see :attr:`interrupted`.
         self.interrupted_by: Optional[int] = None
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None
@@ -293,6 +291,12 @@ class Trainer:
                 }
             )
             self._write_history()
+
+    @property
+    def interrupted(self) -> bool:
+        """True when Ctrl-C (``KeyboardInterrupt``) or SIGTERM ended the run; the run then still
+        writes a checkpoint and ``model.zip`` at the step it reached, as a finished one does."""
+        return self.interrupted_by is not None
 
     @property
     def stage_end_step(self) -> Optional[int]:
@@ -523,8 +527,7 @@ class Trainer:
                     remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
                 )
             except KeyboardInterrupt:
-                self.interrupted = True
-                if self.interrupted_by is None:
+                if self.interrupted_by is None:  # SIGTERM's handler has set it
                     self.interrupted_by = signal.SIGINT
                 name = signal.Signals(self.interrupted_by).name
                 self._log(f"interrupted at step {self.model.num_timesteps} ({name}): saving a checkpoint and model.zip")
