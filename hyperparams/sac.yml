@@ -7,7 +7,11 @@
 #   strategy (4 relabelled per real goal: 4 / (4 + 1) = 0.8).
 # * "SAC target entropy 4": SB3's target_entropy="auto" is -dim(A) = -4, the usual sign
 #   convention for the same magnitude.
-# * learning rate 1e-3 as in Table 3, for actor, critics and alpha alike (SB3 uses one).
+# * learning rate 1e-3 as in Table 3, for actor, critics and alpha alike (SB3 uses one); the
+#   first stage learns at it.  From the 2-block standard-start stage on, paper.yml sets 3e-4
+#   (a stage's `hyperparams`): at 1e-3 the 2-block evaluations swung by +-0.1 around
+#   0.3-0.7, at 3e-4 two runs rose to 0.76-0.84 and one passed the stage (run P1FS2L,
+#   models/two_block_stack; BENCHMARKS.md, fourteenth and fifteenth sessions).
 # * batch 256 instead of 2048 and gamma 0.95 / tau 0.05 (rl-zoo3's Fetch values) instead of
 #   0.99 / SB3's 0.005: on one CPU process a gradient step per env step at batch 2048 is
 #   too slow, and the short first stages (50 steps per episode) learn faster with them.
@@ -31,7 +35,7 @@
 #   at 1 (run RF), but in the 2-block stage that followed, the fork at 1 (run P1F) reached
 #   0.15 (0.04 at the next evaluation) in the core-hours in which P1 at 2 stayed at
 #   0.00-0.05 (BENCHMARKS.md, twelfth session; one seed each), so 2 is not shown to be as
-#   good where it matters.  hyperparams/curriculum/first_stage_to_stack.yml trains its
+#   good where it matters.  hyperparams/curriculum/paper.yml (the default) trains its
 #   first stage at 2 and the 2-block stages at 1 (a stage's `hyperparams`).
 # * env_kwargs p_start_in_gripper=0.3: seed 000 section 7.2.2's smart initialisation, a
 #   block in the gripper in 30% of the training episodes (evaluation episodes: none); and

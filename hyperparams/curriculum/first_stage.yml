@@ -1,6 +1,6 @@
-# The paper curriculum's first stage alone, judged as in the first-stage benchmark:
+# Seed 000's first stage alone (seed000.yml, unpadded), judged as in the first-stage benchmark:
 # 1 block, stack False, until the deterministic policy succeeds in >= 90% of 100 episodes.
-# Block1Only reward (no gripper-away +1): see paper.yml.
+# Block1Only reward (no gripper-away +1): see seed000.yml.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000

@@ -1,4 +1,4 @@
-# Experimental (issue 13): paper.yml's stages, with the incremental reward of the 2+ block
+# Experimental (issue 13): seed000.yml's stages, with the incremental reward of the 2+ block
 # training envs paying no "gripper away" +1 (env_kwargs gripper_away: false).  The first
 # stage's Block1Only reward has no such term already; this extends the same change to the
 # later stages: under HER's relabelled goals (mostly "every block stays where it is") the +1

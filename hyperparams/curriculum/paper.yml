@@ -1,39 +1,99 @@
-# Seed 000's working curriculum (section 6.3): incremental reward with the gripper-away
-# term; a stage ends when the deterministic policy succeeds in >= 90% of the evaluation
-# episodes.  One change: the first stage (1 block) uses Block1Only, i.e. the same reward
-# without the gripper-away +1.  With that term, HER's relabelled goals (mostly "the block
-# stays where it is", achieved by doing nothing) pay +1 for moving the gripper away; two
-# first-stage runs here (70k and 90k steps) ended with a policy that drives the gripper
-# off the table whatever the goal (BENCHMARKS.md).  Block1Only alone did not cure that;
-# with it and hyperparams/sac.yml's input normalisation and start distribution, the first
-# stage passed at 190k steps (models/first_stage/).  Stages are not padded: each N trains
-# at its own cost and the graph policy (N-independent) moves to the next stage with its
-# weights, target critics, optimizers and alpha, on a fresh replay buffer.  To carry the
-# buffer over instead, pad every stage to one observation space with
-# `env_kwargs: {max_blocks: 4}` (every stage then costs N = 4).
-# A stage ends on 100 evaluation episodes, not 20: near 0.9 the standard error of 20 episodes
-# is ~0.07, and the first stage passed at 0.94 on 100 by luck (~0.86-0.91 on fresh episodes).
-# 100 episodes of the 2-block stages cost ~15 s of one core per evaluation, ~5% of the 10k
-# training steps between evaluations (measured on the 2-core VM, 2026-12-15).
+# The default curriculum: seed 000's (section 6.3, as written in seed000.yml) changed where it
+# did not get past one block on this 2-core CPU, into the path that did (issue 13; runs P1,
+# P1F, P1FS, P1FS2, P1FS2L in BENCHMARKS.md):
+#     python -m sb3_blocks.train -f RUNS --save-freq 10000 -n 3000000 --keep-checkpoints 3
+# Stages are counted from 0 by --start-stage; the comments below number them 1..7.
+# What changed from seed 000, and why:
+# * One replay buffer all the way.  Every stage is padded to a fixed number of block slots
+#   (env_kwargs max_blocks: 2 for the 1- and 2-block stages, 3 and 4 later), so
+#   keep_replay_buffer carries the buffer into each next stage, re-padded where the slots
+#   grow (sb3_blocks/training/slots.py).  Seed 000 starts each N on a fresh buffer; here
+#   every move of the one-block model into a 2-block stage on a new buffer lost the
+#   one-block skill within ~10k updates (tenth session), and with the first stage's buffer
+#   it stayed (0.94-0.98 on one block; twelfth session).  A padded stage costs its
+#   max_blocks per step, not its N.
+# * Stage 1 (1 block) uses Block1Only, the incremental reward without the gripper-away +1:
+#   with that term HER's relabelled goals (mostly "the block stays where it is") pay for
+#   moving the gripper away, and two first-stage runs learned to drive it off the table.
+#   It trains at train_freq 2 (one gradient step per two env steps): run P1 passed it from
+#   random weights at 200k env steps in ~1.2 core-hours (0.86 +- 0.01 on 300 fresh episodes),
+#   run RF at train_freq 1 at 230k in ~2.  The later stages train at sac.yml's 1 (P1 at 2
+#   stayed at 0.00-0.07 in the 2-block stage where its fork at 1, P1F, reached 0.11-0.16).
+# * Seed 000's 2-block Simple-case and stack-False stages are replaced by two stack-True
+#   stages.  Runs on the Simple case (one block already at its goal) flattened at ~0.6 and
+#   stacked no tower from the standard start (run G: 0.01 of 300); a stack-False stage
+#   (P1FF) raised grasps of block 0 but not towers.
+#   - Stage 2 draws 1 or 2 blocks per episode (one-block rehearsal in about half), half of
+#     them partly built (p_start_at_goal 0.5: some blocks start at their goals).  Its
+#     threshold is the paper's 2-block stack-True env with the standard start; P1F
+#     plateaued there at 0.11-0.16, so the stage ends after 150k env steps (max_steps;
+#     P1F ran 156.5k).
+#   - Stage 3 has 2 blocks in every episode and the standard start in nine tenths
+#     (p_start_at_goal 0.1).  P1FS (a quarter partly built) rose from 0.16 to 0.41-0.54 in
+#     170k env steps; its fork with a tenth (P1FS2) led it by ~0.05 throughout.
+# * The reward of the multi-block stages stays seed 000's incremental one (stack True:
+#   pays per block at its goal), with gripper_away: false (no +1 for moving away, for the
+#   reason of stage 1) and supported_only: true (a block counts only when the blocks under
+#   it are placed: without it, a run held block 1 in the air at its goal, which paid as
+#   much as the base block; ninth session).  help_next_block: the in-gripper and near-block
+#   starts of sac.yml (env_kwargs p_start_in_gripper, p_start_near_block) take a block that
+#   can be placed next rather than any free block.
+# * learning_rate 3e-4 instead of sac.yml's 1e-3 (Table 3) from stage 3 on: at 1e-3 the
+#   2-block evaluations swung by +-0.1 around 0.3-0.7; at 3e-4 P1FS2 and P1FS rose to
+#   0.76-0.84, reproduced from their weights on a new VM (P1FS2L, P1FSL), and P1FS2L passed
+#   stage 3 at 240k: models/two_block_stack, 0.89 +- 0.02 of 300 fresh standard starts.
+#   1e-4 on top gave nothing measurable (P1FSL).
+# * The threshold is evaluated on 100 episodes, not 20: near 0.9 the standard error of 20
+#   is ~0.07 (the first stage once passed at 0.94 on 100 by luck, ~0.86-0.91 on fresh
+#   episodes).  100 two-block episodes plus the checkpoint add ~21 s to the ~330-400 s of
+#   the 10k training steps between evaluations here, ~5-6%.
+# What this file has not done: run end to end in one run.  The pass came from forks of one
+# run (P1 -> P1F at 100k of stage 2 -> P1FS at 156.5k -> P1FS2 at 60k of stage 3 at
+# p_start_at_goal 0.25 -> P1FS2L from 100k, at 3e-4 from there; before that stage 3 ran at
+# 1e-3).  Stages 4-7 (3 and 4 blocks, stack False then stack True, as seed 000 goes on)
+# keep stage 3's starts in three quarters and its learning rate; no run has passed stage 4
+# yet (sixteenth session: run P1FS2L3 from models/two_block_stack), and stages 6-7 have
+# never run.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
 keep_replay_buffer: true
+env_kwargs: {max_blocks: 2}
 stages:
-  - name: 1 block, stack False
-    # Block1Only: for one block, the incremental reward without the gripper-away +1 (see above).
+  - name: 1 block, stack False (padded)
     env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
-  - name: 2 blocks, Simple case
-    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase_Simple-v1
-  - name: 2 blocks, stack False
-    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
-  - name: 2 blocks, stack True
+    hyperparams: {train_freq: 2}
+  - name: 1 or 2 blocks, stack True, partial stacks
+    env: FetchBlockConstruction_1to2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {p_start_at_goal: 0.5, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    max_steps: 150000
+  - name: 2 blocks, stack True, standard starts in 9/10
     env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
-  - name: 3 blocks, stack False
+    env_kwargs: {p_start_at_goal: 0.1, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    hyperparams: {learning_rate: 0.0003}
+  - name: 3 blocks, stack False, standard starts in 3/4
     env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
-  - name: 3 blocks, stack True
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, help_next_block: true}
+    eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs: {max_blocks: 3}
+    hyperparams: {learning_rate: 0.0003}
+  - name: 3 blocks, stack True, standard starts in 3/4
     env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
-  - name: 4 blocks, stack False
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs: {max_blocks: 3}
+    hyperparams: {learning_rate: 0.0003}
+  - name: 4 blocks, stack False, standard starts in 3/4
     env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
-  - name: 4 blocks, stack True
+    env_kwargs: {max_blocks: 4, p_start_at_goal: 0.25, gripper_away: false, help_next_block: true}
+    eval_env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs: {max_blocks: 4}
+    hyperparams: {learning_rate: 0.0003}
+  - name: 4 blocks, stack True, standard starts in 3/4
     env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {max_blocks: 4, p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs: {max_blocks: 4}
+    hyperparams: {learning_rate: 0.0003}

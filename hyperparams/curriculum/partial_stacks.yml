@@ -1,4 +1,4 @@
-# Experimental (issue 13): skip the Simple-case and stack-False stages of paper.yml and train
+# Experimental (issue 13): skip the Simple-case and stack-False stages of seed000.yml and train
 # each tower size directly, with seed 000 section 7.2.2's "partial stacks" start in half of
 # the training episodes: with probability p_start_at_goal, 1..N-1 blocks start at their goals
 # (a tower built bottom-up), so the agent often only has to put the next block on top.

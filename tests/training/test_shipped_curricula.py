@@ -47,7 +47,7 @@ PADDED = [path for path in FILES if padded(path)]
 
 def test_the_padded_curricula_are_found():
     names = {path.name for path in PADDED}
-    assert {"two_block_first_stage.yml", "first_stage_to_stack.yml"} <= names, names
+    assert {"two_block_first_stage.yml", "paper.yml"} <= names, names
 
 
 @pytest.mark.parametrize("path", PADDED, ids=lambda path: path.name)
