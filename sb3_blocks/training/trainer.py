@@ -27,6 +27,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Optional, Tuple, Type
 
+import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -35,6 +36,7 @@ from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
+from sb3_blocks.envs.ids import parse_env_id
 from sb3_blocks.envs.registration import build_env
 from sb3_blocks.evaluation.suite import record_video
 from sb3_blocks.models.algorithms import algorithms
@@ -423,8 +425,10 @@ class Trainer:
         self._save_model(self.run_dir / "stages" / f"stage{self.stage}.zip")
 
     def _delay_learning(self) -> None:
-        """An empty buffer must collect complete episodes before HER can sample from it."""
+        """An empty buffer must collect complete episodes before HER can sample from it: the
+        run's ``learning_starts`` steps, and at least one episode of the new stage in every env."""
         starts = int(self.algo_kwargs.get("learning_starts", self.model.learning_starts))
+        starts = max(starts, self.n_envs * (episode_limit(self.current.env) or 0))
         self.model.learning_starts = self.model.num_timesteps + starts
 
     def _fresh_buffer(self) -> None:
@@ -560,6 +564,37 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
     return curriculum
 
 
+def episode_limit(env_id: str) -> Optional[int]:
+    """The episode limit of ``env_id`` in env steps (``None`` where it has none or is unknown)."""
+    try:
+        return parse_env_id(env_id).max_episode_steps
+    except ValueError:
+        try:
+            return gym.spec(env_id).max_episode_steps
+        except gym.error.Error:
+            return None
+
+
+def _check_learning_starts(resolved: Dict[str, Any], algo_class: Type[BaseAlgorithm], env_id: str, n_envs: int) -> None:
+    """HER samples only from finished episodes, so a run that starts on an empty HER buffer
+    must not train before every env has finished one (SB3 would fail at the first gradient step)."""
+    buffer_class = resolved.get("replay_buffer_class")
+    if not (isinstance(buffer_class, type) and issubclass(buffer_class, HerReplayBuffer)):
+        return
+    limit = episode_limit(env_id)
+    if limit is None:
+        return
+    parameter = inspect.signature(algo_class).parameters.get("learning_starts")
+    default = parameter.default if parameter is not None else 0
+    starts = int(resolved.get("learning_starts", default))
+    if starts < n_envs * limit:
+        raise ConfigError(
+            f"learning_starts {starts} is shorter than the first episode ({limit} steps of {env_id} "
+            f"x {n_envs} env(s)): HER cannot sample before an episode ends; "
+            f"set -params learning_starts:{n_envs * limit} or more"
+        )
+
+
 def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
     """Apply ``--eval-freq`` / ``--eval-episodes`` (a new run's or a resumed one's)."""
     if args.eval_freq is not None:
@@ -610,6 +645,8 @@ def start(args: TrainArgs) -> Trainer:
     env_kwargs = {**run_keys.get("env_kwargs", {}), **args.env_kwargs}
     eval_env_kwargs = run_keys.get("eval_env_kwargs", {})
     curriculum = _curriculum_for(args, env_kwargs, eval_env_kwargs)
+    if replay_buffer is None:
+        _check_learning_starts(resolved, algo_class, curriculum.stages[args.start_stage].env, n_envs)
     get_device(args.device)  # fails early on an unknown device string
     name = curriculum.stages[0].env if args.env else Path(args.curriculum or DEFAULT_CURRICULUM).stem
     run_dir = next_run_dir(args.log_folder, args.algo, name)

@@ -293,6 +293,15 @@ def digest(folder: Path):
         (["--env", ENV1, "--start-stage", "1"], "--start-stage 1 is out of range: the curriculum has 1 stage(s)"),
         (["--env", ENV1, "--network", "gcn"], "unknown network 'gcn'; valid: gatv2, deepset"),
         (["--env", ENV1, "--network", "deepset"], "network 'deepset' needs the graph policy"),
+        (
+            ["--env", ENV2.replace("_2Blocks_", "_3Blocks_"), "-params", "learning_starts:149"],
+            "learning_starts 149 is shorter than the first episode (150 steps of FetchBlockConstruction_3Blocks",
+        ),
+        (
+            ["--env", ENV1, "--n-envs", "3", "-params", "learning_starts:120"],
+            "(50 steps of " + ENV1 + " x 3 env(s)): HER cannot sample before an episode ends; "
+            "set -params learning_starts:150 or more",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
@@ -387,6 +396,19 @@ def test_graph_policy_curriculum_across_block_counts_transfers_everything(tmp_pa
     np.testing.assert_allclose(
         resumed.predict(obs, deterministic=True)[0], trainer.model.predict(obs, deterministic=True)[0], atol=1e-6
     )
+
+
+def test_a_fresh_buffer_waits_for_one_episode_of_the_new_stage(tmp_path, monkeypatch):
+    """A stage whose episodes are longer than learning_starts (3 blocks: 150 steps, against
+    120) delays learning by one of its episodes, not by learning_starts: HER samples only
+    finished episodes, so learning_starts alone would fail at the first gradient step."""
+    stages = [
+        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
+        {"name": "three", "env": ENV2.replace("_2Blocks_", "_3Blocks_")},
+    ]
+    trainer, _, seen = run_graph_curriculum(tmp_path, monkeypatch, stages)
+    assert seen["size"] == 0 and seen["learning_starts"] == 150 + 150
+    assert trainer.model.num_timesteps == 400 and trainer.model.replay_buffer.size() == 250
 
 
 def test_curriculum_into_more_padded_slots_widens_and_keeps_the_buffer(tmp_path, monkeypatch, capsys):
