@@ -15,6 +15,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 
 import sb3_blocks  # noqa: F401  (registers the environments)
 from sb3_blocks.envs import FetchBlockConstructionEnv
+from sb3_blocks.envs.registration import build_env
 from sb3_blocks.models import (
     GraphContinuousCritic,
     GraphFeaturesExtractor,
@@ -296,7 +297,8 @@ def test_cli_tiny_run_with_the_shipped_config(name, tmp_path):
     assert model.num_timesteps == 300 and model._n_updates > 0
     if name == "td3":
         assert isinstance(model.action_noise, NormalActionNoise)
-    obs, _ = FetchBlockConstructionEnv(n_blocks=1).reset(seed=0)
+    stage = config["curriculum"]["stages"][0]  # the default curriculum's first stage (padded)
+    obs, _ = build_env(stage["env"], **stage["env_kwargs"]).reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1)
 
