@@ -51,9 +51,11 @@
 # run (P1 -> P1F at 100k of stage 2 -> P1FS at 156.5k -> P1FS2 at 60k of stage 3 at
 # p_start_at_goal 0.25 -> P1FS2L from 100k, at 3e-4 from there; before that stage 3 ran at
 # 1e-3).  Stages 4-7 (3 and 4 blocks, stack False then stack True, as seed 000 goes on)
-# keep stage 3's starts in three quarters and its learning rate; no run has passed stage 4
-# yet (sixteenth session: run P1FS2L3 from models/two_block_stack), and stages 6-7 have
-# never run.
+# keep stage 3's starts in three quarters and its learning rate.  No run has passed stage 4
+# or 5: from models/two_block_stack on an empty buffer (sixteenth session), stage 4 stayed
+# at 0.00-0.02 over 40k env steps (P1FS2L3), and stage 5 at 0.00-0.04 over 60k, having lost
+# the grasp from the table (P1FS2L3T); in one run the buffer carries into them, which is
+# how the 2-block stage kept the first stage's skill.  Stages 6-7 have never run.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000

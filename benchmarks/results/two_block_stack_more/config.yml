@@ -5,8 +5,8 @@ curriculum:
   - env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     name: 2 blocks, stack True, standard starts in 9/10
     env_kwargs:
-      p_start_in_gripper: 0.3
-      p_start_near_block: 0.4
+      p_start_in_gripper: 0.1
+      p_start_near_block: 0.1
       max_blocks: 2
       p_start_at_goal: 0.1
       gripper_away: false
