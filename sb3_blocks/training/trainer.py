@@ -312,11 +312,7 @@ class Trainer:
     def _apply_stage_hyperparams(self) -> None:
         """Give the model the current stage's ``hyperparams`` and, for the settings it leaves
         alone, the run's values (an earlier stage may have changed them)."""
-        defaults = {}  # the algorithm's own defaults, from the first class that names them
-        for cls in reversed(self.algo_class.__mro__):
-            for name, parameter in inspect.signature(cls).parameters.items():
-                if name in STAGE_HYPERPARAMS and parameter.default is not inspect.Parameter.empty:
-                    defaults[name] = parameter.default
+        defaults = algo_defaults(self.algo_class)
         values = {}
         for key in STAGE_HYPERPARAMS:
             value = self.current.hyperparams.get(key, self.algo_kwargs.get(key, defaults[key]))
@@ -428,7 +424,7 @@ class Trainer:
         """An empty buffer must collect complete episodes before HER can sample from it: the
         run's ``learning_starts`` steps, and at least one episode of the new stage in every env."""
         starts = int(self.algo_kwargs.get("learning_starts", self.model.learning_starts))
-        starts = max(starts, self.n_envs * (episode_limit(self.current.env) or 0))
+        starts = max(starts, first_episode_steps(self.current.env, self.n_envs))
         self.model.learning_starts = self.model.num_timesteps + starts
 
     def _fresh_buffer(self) -> None:
@@ -564,34 +560,43 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
     return curriculum
 
 
-def episode_limit(env_id: str) -> Optional[int]:
-    """The episode limit of ``env_id`` in env steps (``None`` where it has none or is unknown)."""
+def algo_defaults(algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:
+    """The constructor defaults of ``algo_class``, each from the first class of its MRO that
+    names it (a subclass taking ``**kwargs`` leaves them to SB3's class)."""
+    defaults = {}
+    for cls in reversed(algo_class.__mro__):
+        for name, parameter in inspect.signature(cls).parameters.items():
+            if parameter.default is not inspect.Parameter.empty:
+                defaults[name] = parameter.default
+    return defaults
+
+
+def first_episode_steps(env_id: str, n_envs: int) -> int:
+    """Env steps until every one of ``n_envs`` envs of ``env_id`` has finished an episode (0
+    where the episode limit is unknown): HER samples only finished episodes."""
     try:
-        return parse_env_id(env_id).max_episode_steps
+        limit: Optional[int] = parse_env_id(env_id).max_episode_steps
     except ValueError:
         try:
-            return gym.spec(env_id).max_episode_steps
+            limit = gym.spec(env_id).max_episode_steps
         except gym.error.Error:
-            return None
+            limit = None
+    return n_envs * (limit or 0)
 
 
 def _check_learning_starts(resolved: Dict[str, Any], algo_class: Type[BaseAlgorithm], env_id: str, n_envs: int) -> None:
-    """HER samples only from finished episodes, so a run that starts on an empty HER buffer
-    must not train before every env has finished one (SB3 would fail at the first gradient step)."""
+    """A run that starts on an empty HER buffer must not train before every env has finished
+    an episode (SB3 would fail at the first gradient step)."""
     buffer_class = resolved.get("replay_buffer_class")
     if not (isinstance(buffer_class, type) and issubclass(buffer_class, HerReplayBuffer)):
         return
-    limit = episode_limit(env_id)
-    if limit is None:
-        return
-    parameter = inspect.signature(algo_class).parameters.get("learning_starts")
-    default = parameter.default if parameter is not None else 0
-    starts = int(resolved.get("learning_starts", default))
-    if starts < n_envs * limit:
+    needed = first_episode_steps(env_id, n_envs)
+    starts = int(resolved.get("learning_starts", algo_defaults(algo_class).get("learning_starts", 0)))
+    if starts < needed:
         raise ConfigError(
-            f"learning_starts {starts} is shorter than the first episode ({limit} steps of {env_id} "
+            f"learning_starts {starts} is shorter than the first episode ({needed // n_envs} steps of {env_id} "
             f"x {n_envs} env(s)): HER cannot sample before an episode ends; "
-            f"set -params learning_starts:{n_envs * limit} or more"
+            f"set -params learning_starts:{needed} or more"
         )
 
 
