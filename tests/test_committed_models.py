@@ -73,3 +73,21 @@ def test_two_block_stack_model_stacks_two_blocks_from_the_standard_start():
     history = yaml.safe_load((ROOT / "models" / "two_block_stack" / "stage_history.json").read_text())
     assert history[1]["completed_at_step"] == 240_000 and history[1]["success_rate"] >= 0.9
     assert history[1]["ended_by"] == "threshold"
+
+
+def test_two_block_stack_v2_model_stacks_two_blocks_from_the_standard_start():
+    """models/two_block_stack_v2 (run P2B5: two_block_stack trained on with a 2-block buffer
+    at batch 512, 1e-4 from 48k) stacks 2 blocks in 0.92 of 900 fresh standard starts: on 20
+    fixed fresh ones it builds the tower in most of them, padded to its 2 slots."""
+    folder = ROOT / "models" / "two_block_stack_v2"
+    model = load_model(str(folder / "model.zip"))
+    assert model.num_timesteps == 78_338, (
+        f"models/two_block_stack_v2 is the 78,338-step checkpoint, got {model.num_timesteps}"
+    )
+    assert model.batch_size == 512 and model.learning_rate == 1e-4, (
+        f"models/two_block_stack_v2 ends at batch 512 and 1e-4, got {model.batch_size} and {model.learning_rate}"
+    )
+    env = gym.make(TWO_BLOCK_STACK, max_blocks=2)
+    episodes = run_episodes(policy_for(model, env.observation_space), env, n_episodes=20, seed=1000)
+    rate = float(np.mean([e.success for e in episodes]))
+    assert rate >= 0.75, f"models/two_block_stack_v2 succeeded in {rate:.2f} of 20 episodes (0.92 expected)"
