@@ -42,7 +42,12 @@
 #   2-block evaluations swung by +-0.1 around 0.3-0.7; at 3e-4 P1FS2 and P1FS rose to
 #   0.76-0.84, reproduced from their weights on a new VM (P1FS2L, P1FSL), and P1FS2L passed
 #   stage 3 at 240k: models/two_block_stack, 0.89 +- 0.02 of 300 fresh standard starts.
-#   1e-4 on top gave nothing measurable (P1FSL).
+#   1e-4 on top gave nothing measurable (P1FSL).  What took that model from 0.89 to 0.92 of
+#   900 fresh starts (models/two_block_stack_v2, seventeenth session) is not in this file:
+#   78k more env steps of stage 3 with its replay buffer carried in, at batch_size 512,
+#   learning_rate 1e-4 from 48k (run P2B5).  As a stage of its own it needs a threshold
+#   above this file's 0.9 (which would end it at its first evaluation), and the curriculum
+#   has one threshold for all stages.
 # * The threshold is evaluated on 100 episodes, not 20: near 0.9 the standard error of 20
 #   is ~0.07 (the first stage once passed at 0.94 on 100 by luck, ~0.86-0.91 on fresh
 #   episodes).  100 two-block episodes plus the checkpoint add ~21 s to the ~330-400 s of
@@ -55,7 +60,10 @@
 # or 5: from models/two_block_stack on an empty buffer (sixteenth session), stage 4 stayed
 # at 0.00-0.02 over 40k env steps (P1FS2L3), and stage 5 at 0.00-0.04 over 60k, having lost
 # the grasp from the table (P1FS2L3T); in one run the buffer carries into them, which is
-# how the 2-block stage kept the first stage's skill.  Stages 6-7 have never run.
+# how the 2-block stage kept the first stage's skill.  With a carried 2-block buffer (run
+# P2B3, seventeenth session: a 1-to-3-block stage with partial stacks before stage 5, as
+# stage 2 is before stage 3) the grasp stays and 3-block towers begin (0.04-0.15); it has
+# not passed.  Stages 6-7 have never run.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
