@@ -60,15 +60,21 @@ TWO_BLOCK_STACK = (
 )
 
 
+def _two_block_stack_rate(model) -> float:
+    """Success of ``model`` on 20 fixed fresh 2-block stack-True standard starts (seeds from
+    1000), padded to 2 slots as the 2-block models were trained."""
+    env = gym.make(TWO_BLOCK_STACK, max_blocks=2)
+    episodes = run_episodes(policy_for(model, env.observation_space), env, n_episodes=20, seed=1000)
+    return float(np.mean([e.success for e in episodes]))
+
+
 def test_two_block_stack_model_stacks_two_blocks_from_the_standard_start():
     """models/two_block_stack passed the 2-block stack-True stage (0.93 on the curriculum's
     100 episodes; 0.89 on 300 fresh ones): on 20 fixed fresh standard starts it builds the
     tower in most of them, padded to its 2 slots as it was trained."""
     model = load_model(str(ROOT / "models" / "two_block_stack" / "model.zip"))
     assert model.num_timesteps == 240_000
-    env = gym.make(TWO_BLOCK_STACK, max_blocks=2)
-    episodes = run_episodes(policy_for(model, env.observation_space), env, n_episodes=20, seed=1000)
-    rate = float(np.mean([e.success for e in episodes]))
+    rate = _two_block_stack_rate(model)
     assert rate >= 0.7, f"models/two_block_stack succeeded in {rate:.2f} of 20 episodes (0.89 expected)"
     history = yaml.safe_load((ROOT / "models" / "two_block_stack" / "stage_history.json").read_text())
     assert history[1]["completed_at_step"] == 240_000 and history[1]["success_rate"] >= 0.9
@@ -87,7 +93,5 @@ def test_two_block_stack_v2_model_stacks_two_blocks_from_the_standard_start():
     assert model.batch_size == 512 and model.learning_rate == 1e-4, (
         f"models/two_block_stack_v2 ends at batch 512 and 1e-4, got {model.batch_size} and {model.learning_rate}"
     )
-    env = gym.make(TWO_BLOCK_STACK, max_blocks=2)
-    episodes = run_episodes(policy_for(model, env.observation_space), env, n_episodes=20, seed=1000)
-    rate = float(np.mean([e.success for e in episodes]))
+    rate = _two_block_stack_rate(model)
     assert rate >= 0.75, f"models/two_block_stack_v2 succeeded in {rate:.2f} of 20 episodes (0.92 expected)"
