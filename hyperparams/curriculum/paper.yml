@@ -2,7 +2,7 @@
 # did not get past one block on this 2-core CPU, into the path that did (issue 13; runs P1,
 # P1F, P1FS, P1FS2, P1FS2L in BENCHMARKS.md):
 #     python -m sb3_blocks.train -f RUNS --save-freq 10000 -n 3000000 --keep-checkpoints 3
-# Stages are counted from 0 by --start-stage; the comments below number them 1..7.
+# Stages are counted from 0 by --start-stage; the comments below number them 1..8.
 # What changed from seed 000, and why:
 # * One replay buffer all the way.  Every stage is padded to a fixed number of block slots
 #   (env_kwargs max_blocks: 2 for the 1- and 2-block stages, 3 and 4 later), so
@@ -42,12 +42,16 @@
 #   2-block evaluations swung by +-0.1 around 0.3-0.7; at 3e-4 P1FS2 and P1FS rose to
 #   0.76-0.84, reproduced from their weights on a new VM (P1FS2L, P1FSL), and P1FS2L passed
 #   stage 3 at 240k: models/two_block_stack, 0.89 +- 0.02 of 300 fresh standard starts.
-#   1e-4 on top gave nothing measurable (P1FSL).  What took that model from 0.89 to 0.92 of
-#   900 fresh starts (models/two_block_stack_v2, seventeenth session) is not in this file:
-#   78k more env steps of stage 3 with its replay buffer carried in, at batch_size 512,
-#   learning_rate 1e-4 from 48k (run P2B5).  As a stage of its own it needs a threshold
-#   above this file's 0.9 (which would end it at its first evaluation), and the curriculum
-#   has one threshold for all stages.
+#   1e-4 on top (at batch 256, no buffer) gave nothing measurable (P1FSL).
+# * Stage 4 goes on with stage 3's env at batch_size 512 and learning_rate 1e-4, until 0.95
+#   (its own threshold) or 100k env steps.  Run P2B5 (seventeenth session) did this from
+#   models/two_block_stack with stage 3's replay buffer carried in: 3e-4 to 48k, then 1e-4;
+#   its 78k checkpoint is models/two_block_stack_v2, 0.92 +- 0.01 of 900 fresh standard
+#   starts (0.89 before), and it passed 0.95 on 100 at 90k.  The stage runs at 1e-4
+#   throughout, which P2B5 did not; at 3e-4 its evaluations stayed level (0.86-0.92).  At
+#   the curriculum's 0.9 the stage would end at its first evaluation (it starts at ~0.9).
+#   The buffer, batch 512 and 1e-4 came together in that one run: which of them matters is
+#   not separated.
 # * The threshold is evaluated on 100 episodes, not 20: near 0.9 the standard error of 20
 #   is ~0.07 (the first stage once passed at 0.94 on 100 by luck, ~0.86-0.91 on fresh
 #   episodes).  100 two-block episodes plus the checkpoint add ~21 s to the ~330-400 s of
@@ -55,15 +59,16 @@
 # What this file has not done: run end to end in one run.  The pass came from forks of one
 # run (P1 -> P1F at 100k of stage 2 -> P1FS at 156.5k -> P1FS2 at 60k of stage 3 at
 # p_start_at_goal 0.25 -> P1FS2L from 100k, at 3e-4 from there; before that stage 3 ran at
-# 1e-3).  Stages 4-7 (3 and 4 blocks, stack False then stack True, as seed 000 goes on)
-# keep stage 3's starts in three quarters and its learning rate.  No run has passed stage 4
-# or 5: from models/two_block_stack on an empty buffer (sixteenth session), stage 4 stayed
-# at 0.00-0.02 over 40k env steps (P1FS2L3), and stage 5 at 0.00-0.04 over 60k, having lost
-# the grasp from the table (P1FS2L3T); in one run the buffer carries into them, which is
+# 1e-3; stage 4 ran as P2B5, from the 2-block model).  Stages 5-8 (3 and 4 blocks, stack
+# False then stack True, as seed 000 goes on) keep the standard start in three quarters and
+# learning rate 3e-4.  No run has passed stage 5 or 6: from models/two_block_stack on an
+# empty buffer (sixteenth session), stage 5 stayed at 0.00-0.02 over 40k env steps
+# (P1FS2L3), and stage 6 at 0.00-0.04 over 60k, having lost the grasp from the table
+# (P1FS2L3T); in one run the buffer carries into them, which is
 # how the 2-block stage kept the first stage's skill.  With a carried 2-block buffer (run
-# P2B3, seventeenth session: a 1-to-3-block stage with partial stacks before stage 5, as
+# P2B3, seventeenth session: a 1-to-3-block stage with partial stacks before stage 6, as
 # stage 2 is before stage 3) the grasp stays and 3-block towers begin (0.04-0.15); it has
-# not passed.  Stages 6-7 have never run.
+# not passed.  Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
@@ -83,6 +88,13 @@ stages:
     env_kwargs: {p_start_at_goal: 0.1, gripper_away: false, supported_only: true, help_next_block: true}
     eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     hyperparams: {learning_rate: 0.0003}
+  - name: 2 blocks, stack True, batch 512 at 1e-4
+    env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {p_start_at_goal: 0.1, gripper_away: false, supported_only: true, help_next_block: true}
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    hyperparams: {batch_size: 512, learning_rate: 0.0001}
+    threshold: 0.95
+    max_steps: 100000
   - name: 3 blocks, stack False, standard starts in 3/4
     env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, help_next_block: true}

@@ -15,6 +15,7 @@ A curriculum file (YAML)::
         eval_env: ...          # optional, default: env (with the curriculum's env_kwargs)
         hyperparams: {train_freq: 2}            # optional, this stage's steps only
         max_steps: 150000      # optional: go on to the next stage after this many env steps
+        threshold: 0.95        # optional: this stage's own threshold (default: the curriculum's)
 
 Any key but ``stages`` is optional.  A one-stage file whose env draws the number of blocks
 per episode (``1to{B}Blocks``) is the diversified batching of Azize 2021 (section 5.4).  A run without a
@@ -36,7 +37,7 @@ from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
 
 CURRICULUM_KEYS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "env_kwargs", "stages")
-STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams", "max_steps")
+STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams", "max_steps", "threshold")
 #: Algorithm settings a stage may change for its own steps (``hyperparams``), with the check
 #: each value must pass; the others shape the model and stay the run's.
 STAGE_HYPERPARAMS = {
@@ -80,6 +81,10 @@ class Stage:
         that prepares the next rather than being an end in itself, e.g. partial stacks
         before the standard start (Azize 2021, section 6.3, added stages where a transition
         was too hard)
+    :param threshold: success rate that ends this stage, in (0, 1]; ``None``: the
+        curriculum's.  A stage that goes on training an env an earlier stage passed (e.g. a
+        larger batch and a lower learning rate once 2 blocks stack) needs a higher one, or the
+        curriculum's would end it at its first evaluation
     """
 
     env: str
@@ -89,6 +94,7 @@ class Stage:
     eval_env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
     max_steps: Optional[int] = None
+    threshold: Optional[float] = None
 
     def __post_init__(self) -> None:
         self.name = self.name or self.env
@@ -96,6 +102,14 @@ class Stage:
         steps = self.max_steps
         if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
             raise ConfigError(f"stage {self.name!r}: max_steps must be a positive integer (env steps), got {steps!r}")
+        rate = self.threshold
+        if rate is not None:
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0.0 < rate <= 1.0:
+                raise ConfigError(
+                    f"stage {self.name!r}: threshold must be a success rate in (0, 1] "
+                    f"(omit it for the curriculum's), got {rate!r}"
+                )
+            self.threshold = float(rate)
 
 
 @dataclasses.dataclass
@@ -178,6 +192,7 @@ class Curriculum:
                     eval_env_kwargs={**common, **(raw.get("eval_env_kwargs") or {})},
                     hyperparams=_check_stage_hyperparams(raw.get("hyperparams") or {}, f"stage {i} of {path}"),
                     max_steps=max_steps,
+                    threshold=raw.get("threshold"),
                 )
             )
         options = {k: data[k] for k in ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer") if k in data}
@@ -186,10 +201,15 @@ class Curriculum:
     def to_dict(self) -> Dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def threshold_of(self, stage: Stage) -> Optional[float]:
+        """The success rate that ends ``stage``: its own ``threshold``, else the curriculum's
+        (``None``: no evaluation ends it)."""
+        return self.threshold if stage.threshold is None else stage.threshold
+
 
 class CurriculumCallback(EvalCallback):
     """SB3's :class:`~stable_baselines3.common.callbacks.EvalCallback` on the current stage's
-    evaluation env, which ends the stage at the curriculum's threshold.
+    evaluation env, which ends the stage at its threshold (the stage's, else the curriculum's).
 
     Every ``eval_freq`` env steps after the run's last evaluation (so a resumed run keeps its
     schedule) it runs ``eval_episodes`` deterministic episodes and logs ``eval/mean_reward``,
@@ -314,7 +334,7 @@ class CurriculumCallback(EvalCallback):
         if not super()._on_event():
             self.stopped_by_callback = True
             return False
-        threshold = self.trainer.curriculum.threshold
+        threshold = self.trainer.curriculum.threshold_of(self.trainer.current)
         if threshold is not None and self.last_success_rate >= threshold:
             self.advance, self.ended_by = True, "threshold"
             return False

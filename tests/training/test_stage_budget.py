@@ -1,4 +1,5 @@
-"""A curriculum stage that ends after its own ``max_steps`` env steps, whatever its success
+"""A curriculum stage that ends after its own ``max_steps`` env steps, whatever its success,
+or at its own ``threshold``
 (e.g. a 2-block stage of partial stacks before one of standard starts: BENCHMARKS.md, runs
 P1F then P1FS)."""
 
@@ -75,10 +76,18 @@ def test_a_whole_number_written_as_a_float_is_steps(tmp_path):
     assert curriculum.stages[1].max_steps is None
 
 
-@pytest.mark.parametrize("value", [0, -5, 1.5, "10k", True])
-def test_a_bad_max_steps_is_one_line_naming_the_stage(tmp_path, capsys, value):
-    path = budgeted(tmp_path, value)
-    message = f"stage 'one': max_steps must be a positive integer (env steps), got {value!r}"
+STEPS = "max_steps must be a positive integer (env steps)"
+RATE = "threshold must be a success rate in (0, 1] (omit it for the curriculum's)"
+
+
+@pytest.mark.parametrize(
+    "key, value, rule",
+    [("max_steps", value, STEPS) for value in (0, -5, 1.5, "10k", True)]
+    + [("threshold", value, RATE) for value in (0, 1.5, -0.1, "0.9", True)],
+)
+def test_a_bad_stage_budget_or_threshold_is_one_line_naming_the_stage(tmp_path, capsys, key, value, rule):
+    path = write_curriculum(tmp_path, [{"name": "one", "env": ENV1, key: value}, {"name": "two", "env": ENV2}])
+    message = f"stage 'one': {rule}, got {value!r}"
     with pytest.raises(ConfigError) as error:
         Curriculum.from_file(str(path))
     assert str(error.value) == message
@@ -86,3 +95,29 @@ def test_a_bad_max_steps_is_one_line_naming_the_stage(tmp_path, capsys, value):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "logs").exists()
+
+
+def test_a_stage_threshold_ends_that_stage_and_the_next_keeps_the_curriculums(tmp_path):
+    """The curriculum never advances (threshold null), but its first stage has its own 0.9:
+    its first evaluation (all successes at a 1 m distance) ends it, and the second stage,
+    which inherits null, runs to the end of the budget despite the same successes."""
+    stages = [
+        {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}, "threshold": 0.9},
+        {"name": "two", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}},
+    ]
+    path = write_curriculum(tmp_path, stages, threshold=None, eval_episodes=2, eval_freq=150)
+    assert main(cli_args(tmp_path, "--curriculum", str(path), "-n", "460")) == 0
+    run = next((tmp_path / "logs" / "sac").iterdir())
+    first, second = history(run)
+    assert (first["completed_at_step"], first["ended_by"], first["success_rate"]) == (150, "threshold", 1.0)
+    assert second["completed_at_step"] is None and [e["success_rate"] for e in second["evaluations"]] == [1.0, 1.0]
+    resumed = resume(TrainArgs(resume=str(run), n_timesteps=0, verbose=0))
+    assert [s.threshold for s in resumed.curriculum.stages] == [0.9, None]
+    assert resumed.curriculum.threshold_of(resumed.curriculum.stages[1]) is None
+
+
+def test_a_stage_threshold_overrides_the_curriculums_for_that_stage_only(tmp_path):
+    stages = [{"name": "one", "env": ENV1, "threshold": 0.95}, {"name": "two", "env": ENV2, "threshold": 1}]
+    curriculum = Curriculum.from_file(str(write_curriculum(tmp_path, stages + [{"env": ENV2}], threshold=0.8)))
+    assert [curriculum.threshold_of(stage) for stage in curriculum.stages] == [0.95, 1.0, 0.8]
+    assert Curriculum.from_dict(curriculum.to_dict()).stages[0].threshold == 0.95
