@@ -9,9 +9,13 @@ prints the share of episodes in which
 * ``end1``: block 1 is at its goal at the last step (with block 0 away from its own, a
   block held in the air above an empty base),
 * ``lift0``: block 0 is lifted more than 2.5 cm above the table at some step,
+* ``first0``: the first block lifted (more than 2.5 cm) is block 0,
+* ``swapped``: at the last step a block is at another block's goal (e.g. block 2 on block 0
+  where block 1 belongs),
 * ``success``: every block is at its goal at the last step,
 
-and the mean closest and final distance of the gripper to block 0 (metres)::
+the mean number of blocks at their own goals at the last step (``placed``), and the mean
+closest and final distance of the gripper to block 0 (metres)::
 
     E2=FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     python benchmarks/placement_by_block.py MODEL_ZIP --env $E2 --episodes 100 \\
@@ -74,7 +78,7 @@ def placement(
         blocks = split_goal(obs["achieved_goal"])[0][:n]
         rest = env.unwrapped.height_offset
         start0 = float(np.linalg.norm(blocks[0] - goals[0]) < DISTANCE_THRESHOLD)
-        ever0, lift0, closest = 0.0, 0.0, np.inf
+        ever0, lift0, closest, first = 0.0, 0.0, np.inf, -1
         done = False
         while not done:
             action, _ = policy.predict(obs, deterministic=True)
@@ -84,11 +88,20 @@ def placement(
             at_goal = np.linalg.norm(blocks[:n] - goals, axis=-1) < DISTANCE_THRESHOLD
             ever0 = max(ever0, float(at_goal[0]))
             lift0 = max(lift0, float(blocks[0, 2] > rest + LIFTED))
+            lifted = np.flatnonzero(blocks[:n, 2] > rest + LIFTED)
+            if first < 0 and lifted.size:
+                first = int(lifted[np.argmax(blocks[lifted, 2])])
             closest = min(closest, float(np.linalg.norm(gripper - blocks[0])))
         end1 = float(at_goal[1]) if n > 1 else 0.0
         final = float(np.linalg.norm(gripper - blocks[0]))
-        rows.append([start0, ever0, float(at_goal[0]), end1, lift0, closest, final, float(info["is_success"])])
-    names = ["start0", "ever0", "end0", "end1", "lift0", "closest_gripper_to_block0", "final_gripper_to_block0"]
+        near = np.linalg.norm(blocks[:n, None] - goals[None], axis=-1) < DISTANCE_THRESHOLD  # block i, goal j
+        swapped = float((near & ~np.eye(n, dtype=bool)).any())
+        rows.append(
+            [start0, ever0, float(at_goal[0]), end1, lift0, float(first == 0), swapped, float(at_goal.sum())]
+            + [closest, final, float(info["is_success"])]
+        )
+    names = ["start0", "ever0", "end0", "end1", "lift0", "first0", "swapped", "placed"]
+    names += ["closest_gripper_to_block0", "final_gripper_to_block0"]
     return dict(zip(names + ["success"], np.mean(rows, axis=0).tolist()))
 
 
