@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import uuid
 import warnings
 from datetime import timedelta
 from pathlib import Path
@@ -24,6 +25,24 @@ TRIALS_FILE = "trials.csv"
 
 
 # --------------------------------------------------------------------- exports
+def replace_atomically(path: Path, write: Callable[[Path], Any]) -> Path:
+    """Have ``write`` fill a temporary file of this process beside ``path``, then rename it
+    over ``path``: a reader sees the old file or the new one, and independent tune processes
+    exporting into one study folder at once do not take each other's temporary file.
+
+    :param path: the file to write
+    :param write: writes the whole file to the path it is given (its return value is unused)
+    :return: ``path``
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")  # the umask's mode, not 0600
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def to_expression(value: Any) -> str:
     """A Python expression for ``value`` that :func:`~sb3_blocks.training.config.evaluate_string`
     reads back (``dict(net_arch=[64], activation_fn=nn.ReLU)``); classes it cannot name
@@ -101,10 +120,8 @@ def write_best(study: Any, base: Base, args: TuneArgs, path: Path) -> Optional[P
         f"# Train with: python -m sb3_blocks.train --algo {args.algo} -conf {path} "
         + (f"--env {base.target}" if args.env else f"--curriculum {args.curriculum}"),
     ]
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(header) + "\n" + yaml.safe_dump({base.target: entry}, sort_keys=False, width=10_000))
-    os.replace(tmp, path)
-    return path
+    text = "\n".join(header) + "\n" + yaml.safe_dump({base.target: entry}, sort_keys=False, width=10_000)
+    return replace_atomically(path, lambda tmp: tmp.write_text(text))
 
 
 #: trials.csv's names for the columns of Optuna's ``trials_dataframe`` that are ours.
@@ -134,11 +151,8 @@ def write_trials_csv(study: Any, path: Path) -> Path:
             frame[column] = None
     frame = frame.rename(columns=_TRIAL_COLUMNS)
     frame["duration_s"] = frame["duration_s"].map(lambda d: d.total_seconds() if isinstance(d, timedelta) else None)
-    tmp = path.with_suffix(".tmp")
     # nullable dtypes: an integer parameter that some trials lack stays "16", not "16.0"
-    frame.convert_dtypes().to_csv(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    return replace_atomically(path, lambda tmp: frame.convert_dtypes().to_csv(tmp, index=False))
 
 
 def importance_evaluator() -> Tuple[Any, str]:
@@ -157,7 +171,7 @@ def write_importance(study: Any, path: Path) -> Tuple[Optional[Path], str]:
     """Parameter importances as JSON; ``(None, why not)`` when they cannot be computed.
 
     :param study: the study
-    :param path: the JSON file
+    :param path: the JSON file (written atomically)
     """
     import optuna
     from optuna.trial import TrialState
@@ -172,8 +186,8 @@ def write_importance(study: Any, path: Path) -> Tuple[Optional[Path], str]:
             importances = optuna.importance.get_param_importances(study, evaluator=evaluator)
     except Exception as error:
         return None, f"{name} importance failed: {type(error).__name__}: {error}"
-    path.write_text(json.dumps({"evaluator": name, "importances": importances}, indent=2) + "\n")
-    return path, name
+    text = json.dumps({"evaluator": name, "importances": importances}, indent=2) + "\n"
+    return replace_atomically(path, lambda tmp: tmp.write_text(text)), name
 
 
 def write_plots(study: Any, folder: Path) -> Tuple[List[Path], List[str]]:

@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -30,7 +31,7 @@ from sb3_blocks.training.config import evaluate_string, resolve  # noqa: E402
 from sb3_blocks.training.trainer import start  # noqa: E402
 from sb3_blocks.tune import main  # noqa: E402
 from sb3_blocks.tuning.config import Base, TuneArgs, make_pruner, study_attributes  # noqa: E402
-from sb3_blocks.tuning.export import best_entry, to_expression  # noqa: E402
+from sb3_blocks.tuning.export import best_entry, to_expression, write_trials_csv  # noqa: E402
 from sb3_blocks.tuning.objective import Objective, divergence_error, divergence_reason  # noqa: E402
 from sb3_blocks.tuning.storage import HEARTBEAT_ENV, open_storage  # noqa: E402
 from sb3_blocks.tuning.workers import count_trials, split_trials, wait_for_running_trials  # noqa: E402
@@ -348,6 +349,30 @@ def test_two_worker_processes_share_one_journal_file(tmp_path, capsys):
     assert sum(f"trial {n} complete" in out.out for n in range(4)) == 4 and "4/4" in out.err
     distinct = {tuple(sorted(t.params.items())) for t in load(tmp_path).trials}
     assert len(distinct) == 4  # the workers' samplers are seeded apart
+
+
+def test_exports_written_into_one_folder_at_once_do_not_collide(tmp_path):
+    """Independent tune processes export into one study folder at the end of every trial:
+    each writes its own temporary file, so neither loses its rename to the other's."""
+    study = optuna.create_study()
+    study.optimize(lambda trial: trial.suggest_float("x", 0, 1), n_trials=3)
+    errors = []
+
+    def export_repeatedly():
+        try:
+            for _ in range(40):
+                write_trials_csv(study, tmp_path / "trials.csv")
+        except Exception as error:  # collected: a thread's exception would not fail the test
+            errors.append(error)
+
+    threads = [threading.Thread(target=export_repeatedly) for _ in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == []
+    assert [path.name for path in tmp_path.iterdir()] == ["trials.csv"]  # no temporary file left
+    assert len(read_csv(tmp_path / "trials.csv")) == 3
 
 
 def test_independent_tune_processes_share_one_journal_file(tmp_path):
