@@ -10,8 +10,8 @@ prints the share of episodes in which
   block held in the air above an empty base),
 * ``lift0``: block 0 is lifted more than 2.5 cm above the table at some step,
 * ``first0``: the first block lifted (more than 2.5 cm) is block 0,
-* ``swapped``: at the last step a block is at another block's goal (e.g. block 2 on block 0
-  where block 1 belongs),
+* ``swapped``: at the last step a block is within 2.5 cm of another block's goal (e.g.
+  block 2 on block 0 where block 1 belongs),
 * ``success``: every block is at its goal at the last step,
 
 the mean number of blocks at their own goals at the last step (``placed``), and the mean
@@ -94,7 +94,8 @@ def placement(
             closest = min(closest, float(np.linalg.norm(gripper - blocks[0])))
         end1 = float(at_goal[1]) if n > 1 else 0.0
         final = float(np.linalg.norm(gripper - blocks[0]))
-        near = np.linalg.norm(blocks[:n, None] - goals[None], axis=-1) < DISTANCE_THRESHOLD  # block i, goal j
+        # block i within half the threshold of goal j: the goals of a tower are one threshold apart
+        near = np.linalg.norm(blocks[:n, None] - goals[None], axis=-1) < DISTANCE_THRESHOLD / 2
         swapped = float((near & ~np.eye(n, dtype=bool)).any())
         rows.append(
             [start0, ever0, float(at_goal[0]), end1, lift0, float(first == 0), swapped, float(at_goal.sum())]
