@@ -68,7 +68,9 @@
 # how the 2-block stage kept the first stage's skill.  With a carried 2-block buffer (run
 # P2B3, seventeenth session: a 1-to-3-block stage with partial stacks before stage 6, as
 # stage 2 is before stage 3) the grasp stays and 3-block towers begin (0.04-0.15); it has
-# not passed.  Stages 7-8 have never run.
+# not passed.  Straight into stage 6 from models/two_block_stack_v2 with its buffer (run
+# P2V3T, eighteenth session): 0.15 of 100 fresh standard starts at 126k env steps, level at
+# ~0.1 over its last 60k.  Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
