@@ -87,8 +87,8 @@ def placement(
             blocks, gripper = split_goal(obs["achieved_goal"])
             at_goal = np.linalg.norm(blocks[:n] - goals, axis=-1) < DISTANCE_THRESHOLD
             ever0 = max(ever0, float(at_goal[0]))
-            lift0 = max(lift0, float(blocks[0, 2] > rest + LIFTED))
             lifted = np.flatnonzero(blocks[:n, 2] > rest + LIFTED)
+            lift0 = max(lift0, float(0 in lifted))
             if first < 0 and lifted.size:
                 first = int(lifted[np.argmax(blocks[lifted, 2])])
             closest = min(closest, float(np.linalg.norm(gripper - blocks[0])))
