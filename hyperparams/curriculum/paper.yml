@@ -69,8 +69,12 @@
 # P2B3, seventeenth session: a 1-to-3-block stage with partial stacks before stage 6, as
 # stage 2 is before stage 3) the grasp stays and 3-block towers begin (0.04-0.15); it has
 # not passed.  Straight into stage 6 from models/two_block_stack_v2 with its buffer (run
-# P2V3T, eighteenth session): 0.15 of 100 fresh standard starts at 126k env steps, level at
-# ~0.1 over its last 60k.  Stages 7-8 have never run.
+# P2V3T, eighteenth and nineteenth sessions): 0.17 of 100 fresh standard starts at 200k
+# env steps, its evaluations at 0.1-0.2 throughout.  Branched at 148.6k into stage 6 with
+# p_start_at_goal 0.6 (P2V3S): 0.22 of the same 100 starts after 138k more, with block 0
+# kept in place more often.  That is one run, about a standard error ahead, and not
+# passed, so this file keeps 0.25.  A higher target entropy (-2, P2V3E): no gain.
+# Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
 eval_freq: 10000
