@@ -97,6 +97,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     0 to 10 cm above its centre: the states before a grasp, met early).  Those two starts
     take any free block, or with ``help_next_block`` one that can be placed next (its goal on
     the table or on a block already at its goal; any free block when none can).
+    ``p_start_holding_top`` (with this probability, when some blocks start at their goals, the
+    fingers start closed on the highest of them where it rests, in place of the two starts
+    above: the state just after a block is placed, before letting go of it).
 
     **Episode End**
 
@@ -130,6 +133,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         next (False, the default: any free block)
     :param supported_only: ``Incremental`` counts a block as placed only when every block
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
+    :param p_start_holding_top: probability that, when some blocks start at their goals, the
+        gripper starts holding the highest of them at its goal (``block_in_gripper``)
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
@@ -140,6 +145,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       bugs fixed (pickling keeps every argument, seeded RNG only, tower heights counted
       once, time limit as truncation, block velocities zeroed at reset).  Later options
       (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
+      ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
+      with a given seed are what they were before it.
     """
 
     def __init__(
@@ -163,6 +170,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         gripper_away: bool = True,
         supported_only: bool = False,
         help_next_block: bool = False,
+        p_start_holding_top: float = 0.0,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -185,6 +193,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             gripper_away,
             supported_only,
             help_next_block,
+            p_start_holding_top,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -223,6 +232,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_at_goal = _probability("p_start_at_goal", p_start_at_goal)
         self.p_start_in_gripper = _probability("p_start_in_gripper", p_start_in_gripper)
         self.p_start_near_block = _probability("p_start_near_block", p_start_near_block)
+        self.p_start_holding_top = _probability("p_start_holding_top", p_start_holding_top)
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
@@ -265,7 +275,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
 
     def _place_blocks(self) -> None:
         """Initial block poses: some at their goals (Simple case, smart initialisation), maybe
-        one in the gripper, the rest scattered on the table."""
+        one in the gripper (a free one, or the top placed one), the rest scattered on the table."""
         n, rng = self.n_active, self.np_random
         count = 1 if self.simple_case else goal_lib.draw_count(rng, 1, max(1, n - 1), self.p_start_at_goal)
         self.blocks_at_goal = (
@@ -275,14 +285,20 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         free = [i for i in range(n) if i not in self.blocks_at_goal]
         helped = self._helped_blocks(free)
         in_gripper = None
-        if helped and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
+        holding_top = (
+            bool(self.blocks_at_goal) and self.p_start_holding_top > 0 and rng.uniform() < self.p_start_holding_top
+        )
+        if not holding_top and helped and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
             in_gripper = helped[int(rng.integers(len(helped)))]
             free.remove(in_gripper)
         xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=self.goal[self.blocks_at_goal])
         positions = np.array([[x, y, self.height_offset] for x, y in xy]).reshape(-1, 3)
         self.set_block_poses(positions, free)
         self.block_near_gripper = None
-        if in_gripper is not None:
+        if holding_top:
+            in_gripper = max(self.blocks_at_goal, key=lambda i: (self.goal[i, 2], i))
+            self.grasp_block_in_place(in_gripper)
+        elif in_gripper is not None:
             self.grasp_block(in_gripper)
         elif helped and self.p_start_near_block > 0 and rng.uniform() < self.p_start_near_block:
             block = helped[int(rng.integers(len(helped)))]

@@ -24,6 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_blocks.envs import scene
+from sb3_blocks.envs.goals import BLOCK_SIZE
 from sb3_blocks.envs.layout import BLOCK_OBS_DIM, goal_dim, observation_dim
 
 #: MuJoCo steps per env step (timestep 0.002 s: 25 Hz control).
@@ -295,6 +296,26 @@ class FetchBlocksBaseEnv(gym.Env):
             d.mocap_pos[self._mocap] = waypoint + offset
             d.mocap_quat[self._mocap] = GRIPPER_QUAT
             mujoco.mj_step(m, d, nstep=N_SUBSTEPS * settle_steps)
+
+    def grasp_block_in_place(self, index: int, clearance: float = 0.05, settle_steps: int = 5) -> None:
+        """Close the fingers on block ``index`` where it rests (on the table or on a tower):
+        the open gripper rises until its grip site is ``clearance`` above the block's centre
+        plus half a block, moves over the block, descends to its centre and closes, so that
+        no other block is touched on the way (call during reset).
+
+        :param index: the block to grasp
+        :param clearance: height of the path over the block, above its top face (metres)
+        :param settle_steps: env steps of physics for the fingers to close
+        """
+        m, d = self.model, self.data
+        mujoco.mj_forward(m, d)
+        block = d.site_xpos[self._block_site[index]].copy()
+        grip = d.site_xpos[self._grip_site].copy()
+        safe_z = max(float(grip[2]), float(block[2]) + 0.5 * BLOCK_SIZE + clearance)
+        for waypoint in (np.r_[grip[:2], safe_z], np.r_[block[:2], safe_z], block):
+            self.move_gripper(waypoint, settle_steps)
+        d.ctrl[self._finger_act] = 0.0
+        mujoco.mj_step(m, d, nstep=N_SUBSTEPS * settle_steps)
 
     # -------------------------------------------------------------- rendering
     def _render_callback(self) -> None:

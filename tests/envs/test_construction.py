@@ -116,6 +116,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         gripper_away=False,
         supported_only=True,
         help_next_block=True,
+        p_start_holding_top=0.5,
     )
     names = [
         "n_blocks_range",
@@ -132,6 +133,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "gripper_away",
         "supported_only",
         "help_next_block",
+        "p_start_holding_top",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:
@@ -234,6 +236,7 @@ def test_inactive_blocks_take_no_part():
         (dict(n_blocks=1, simple_case=True), "simple_case needs n_blocks >= 2"),
         (dict(p_start_at_goal=1.5), r"p_start_at_goal must be a probability in \[0, 1\]"),
         (dict(p_start_near_block=-0.1), r"p_start_near_block must be a probability in \[0, 1\]"),
+        (dict(p_start_holding_top=2), r"p_start_holding_top must be a probability in \[0, 1\]"),
         (dict(render_mode="video"), "unknown render_mode 'video'"),
         (dict(stack_only="yes"), "stack_only must be True or False"),
     ],

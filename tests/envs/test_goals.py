@@ -207,6 +207,42 @@ def test_start_near_block_puts_the_open_gripper_just_above_a_block():
         assert off.block_near_gripper is None
 
 
+def test_start_holding_top_closes_the_fingers_on_the_highest_placed_block_where_it_rests():
+    env = FetchBlockConstructionEnv(
+        n_blocks=3, stack_only=True, reward_type="Incremental", p_start_at_goal=1.0, p_start_holding_top=1.0
+    )
+    placed_counts = set()
+    for seed in range(6):
+        obs, _ = env.reset(seed=seed)
+        placed, top = env.blocks_at_goal, env.block_in_gripper
+        placed_counts.add(len(placed))
+        assert top == max(placed, key=lambda i: env.goal[i, 2]), "the highest placed block is held"
+        assert env.block_near_gripper is None
+        blocks = obs["achieved_goal"][:9].reshape(3, 3)
+        distances = np.linalg.norm(blocks - env.goal[:3], axis=1)
+        assert distances[placed].max() < 2e-3, f"the tower moved while the fingers closed: {distances}"
+        np.testing.assert_allclose(blocks[top], obs["observation"][:3], atol=2e-3)  # between the fingers
+        start_z = blocks[top, 2]
+        for _ in range(4):
+            obs, *_ = env.step(np.array([0.0, 0.0, 1.0, -1.0]))
+        blocks = obs["achieved_goal"][:9].reshape(3, 3)
+        assert blocks[top, 2] > start_z + 0.1, "the held block rises with the gripper"
+        for i in placed:
+            if i != top:
+                assert np.linalg.norm(blocks[i] - env.goal[i]) < 2e-3, f"block {i} beneath the held one moved"
+    assert placed_counts == {1, 2}
+    # No block at its goal: nothing to hold, the other starts apply; off, resets are the usual ones.
+    bare = FetchBlockConstructionEnv(n_blocks=3, p_start_holding_top=1.0)
+    bare.reset(seed=0)
+    assert bare.blocks_at_goal == [] and bare.block_in_gripper is None
+    default = FetchBlockConstructionEnv(n_blocks=3, p_start_at_goal=0.5, p_start_in_gripper=0.5)
+    off = FetchBlockConstructionEnv(n_blocks=3, p_start_at_goal=0.5, p_start_in_gripper=0.5, p_start_holding_top=0.0)
+    for seed in range(5):
+        a, _ = default.reset(seed=seed)
+        b, _ = off.reset(seed=seed)
+        np.testing.assert_array_equal(a["observation"], b["observation"])
+
+
 def test_help_next_block_helps_with_the_block_the_tower_needs_next():
     def helped(**kwargs):
         """{(blocks at goal, block in the gripper or under it)} over 40 resets."""
