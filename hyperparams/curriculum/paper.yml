@@ -71,9 +71,9 @@
 # not passed.  Straight into stage 6 from models/two_block_stack_v2 with its buffer (run
 # P2V3T, eighteenth and nineteenth sessions): 0.17 of 100 fresh standard starts at 200k
 # env steps, its evaluations at 0.1-0.2 throughout.  Branched at 148.6k into stage 6 with
-# p_start_at_goal 0.6 (P2V3S): 0.22 of the same 100 starts after 138k more, with block 0
-# kept in place more often.  That is one run, about a standard error ahead, and not
-# passed, so this file keeps 0.25.  A higher target entropy (-2, P2V3E): no gain.
+# p_start_at_goal 0.6 (P2V3S): 0.22-0.23 of the same 100 starts after 138k-167k more,
+# with block 0 kept in place more often.  That is one run, about a standard error ahead,
+# and not passed, so this file keeps 0.25.  A higher target entropy (-2, P2V3E): no gain.
 # Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
