@@ -45,7 +45,10 @@ STAGE_HYPERPARAMS = {
     "gradient_steps": "a positive integer",
     "batch_size": "a positive integer",
     "learning_rate": "a positive number",
+    "gamma": "a number in (0, 1]",
 }
+#: The settings that take a real number (the others take a whole one).
+REAL_STAGE_HYPERPARAMS = ("learning_rate", "gamma")
 
 
 def _check_stage_hyperparams(values: Any, where: str) -> Dict[str, Any]:
@@ -58,10 +61,10 @@ def _check_stage_hyperparams(values: Any, where: str) -> Dict[str, Any]:
         )
     for key, value in values.items():
         number = isinstance(value, (int, float)) and not isinstance(value, bool)
-        whole = number and (key == "learning_rate" or float(value).is_integer())
-        if not (whole and value > 0):
+        fits = number and (key in REAL_STAGE_HYPERPARAMS or float(value).is_integer()) and value > 0
+        if not fits or (key == "gamma" and value > 1):
             raise ConfigError(f"{where}: hyperparams {key} must be {STAGE_HYPERPARAMS[key]}, got {value!r}")
-    return {key: value if key == "learning_rate" else int(value) for key, value in values.items()}
+    return {key: float(value) if key in REAL_STAGE_HYPERPARAMS else int(value) for key, value in values.items()}
 
 
 @dataclasses.dataclass
@@ -75,7 +78,9 @@ class Stage:
     :param eval_env_kwargs: constructor arguments of the evaluation env
     :param hyperparams: algorithm settings for this stage's steps only
         (:data:`STAGE_HYPERPARAMS`: ``train_freq``, ``gradient_steps``, ``batch_size``,
-        ``learning_rate``); a stage without one uses the run's value
+        ``learning_rate``, ``gamma``); a stage without one uses the run's value.  A new
+        ``gamma`` changes the scale of what the critics must learn (about ``r / (1 - gamma)``
+        for a steady reward ``r``) from the stage's first update
     :param max_steps: env steps after which the stage ends whatever its success (it ends
         earlier if it passes the threshold); ``None``: only the threshold ends it.  A stage
         that prepares the next rather than being an end in itself, e.g. partial stacks

@@ -324,6 +324,7 @@ class Trainer:
         model.batch_size = values["batch_size"]
         model.learning_rate = values["learning_rate"]
         model._setup_lr_schedule()
+        model.gamma = values["gamma"]
         if self.current.hyperparams:
             settings = ", ".join(f"{key} {value}" for key, value in self.current.hyperparams.items())
             self._log(f"stage {self.stage} trains with {settings}")

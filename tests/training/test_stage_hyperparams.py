@@ -1,5 +1,6 @@
 """A curriculum stage's own algorithm settings (``hyperparams``), e.g. a first stage at
-``train_freq: 2`` before the 2-block stages at 1 (BENCHMARKS.md, twelfth session)."""
+``train_freq: 2`` before the 2-block stages at 1 (BENCHMARKS.md, twelfth session), or a
+3-block stage at a longer horizon (``gamma: 0.98``, twentieth session)."""
 
 import pytest
 import yaml
@@ -11,7 +12,7 @@ from sb3_blocks.training.curriculum import Curriculum
 from sb3_blocks.training.trainer import TrainArgs, Trainer, resume, start
 from tests.training.helpers import ENV1, ENV2, cli_args, write_conf, write_curriculum
 
-FIRST = {"train_freq": 2, "gradient_steps": 3, "batch_size": 8, "learning_rate": 0.01}
+FIRST = {"train_freq": 2, "gradient_steps": 3, "batch_size": 8, "learning_rate": 0.01, "gamma": 0.9}
 
 
 def settings(model):
@@ -20,6 +21,7 @@ def settings(model):
         "gradient_steps": model.gradient_steps,
         "batch_size": model.batch_size,
         "learning_rate": model.lr_schedule(1.0),
+        "gamma": model.gamma,
         "optimizer_lr": model.actor.optimizer.param_groups[0]["lr"],
         "updates": model._n_updates,
     }
@@ -39,7 +41,7 @@ def test_a_stage_trains_with_its_settings_and_the_next_with_the_runs(tmp_path, m
     args = TrainArgs(
         curriculum=str(two_stages(tmp_path)),
         n_timesteps=300,
-        conf_file=str(write_conf(tmp_path, learning_rate=0.002)),
+        conf_file=str(write_conf(tmp_path, learning_rate=0.002, gamma=0.97)),
         log_folder=str(tmp_path / "logs"),
         verbose=1,
         save_freq=0,
@@ -67,10 +69,11 @@ def test_a_stage_trains_with_its_settings_and_the_next_with_the_runs(tmp_path, m
         "gradient_steps": 1,
         "batch_size": 16,
         "learning_rate": 0.002,
+        "gamma": 0.97,
     }
     assert end["optimizer_lr"] == 0.002 and end["updates"] - second["updates"] == 300 - 150
     assert (
-        "stage 0 trains with batch_size 8, gradient_steps 3, learning_rate 0.01, train_freq 2"
+        "stage 0 trains with batch_size 8, gamma 0.9, gradient_steps 3, learning_rate 0.01, train_freq 2"
         in capsys.readouterr().out
     )
 
@@ -85,7 +88,7 @@ def test_a_resumed_run_goes_on_with_its_stage_settings(tmp_path):
     assert config["curriculum"]["stages"][0]["hyperparams"] == FIRST
     assert config["curriculum"]["stages"][1]["hyperparams"] == {}
     trainer = resume(TrainArgs(resume=str(run), n_timesteps=20, verbose=0))
-    trainer.model.train_freq, trainer.model.batch_size = 1, 256  # as if saved otherwise
+    trainer.model.train_freq, trainer.model.batch_size, trainer.model.gamma = 1, 256, 0.5  # as if saved otherwise
     trainer.model._convert_train_freq()
     trainer.run()
     assert {k: settings(trainer.model)[k] for k in FIRST} == FIRST
@@ -95,7 +98,9 @@ def test_a_resumed_run_goes_on_with_its_stage_settings(tmp_path):
 @pytest.mark.parametrize(
     "first, message",
     [
-        ({"gamma": 0.9}, "hyperparams ['gamma'] cannot change per stage; valid: train_freq, gradient_steps"),
+        ({"tau": 0.01}, "hyperparams ['tau'] cannot change per stage; valid: train_freq, gradient_steps"),
+        ({"gamma": 1.5}, "hyperparams gamma must be a number in (0, 1], got 1.5"),
+        ({"gamma": 0}, "hyperparams gamma must be a number in (0, 1], got 0"),
         ({"train_freq": 0}, "hyperparams train_freq must be a positive integer (env steps between updates), got 0"),
         ({"batch_size": 1.5}, "hyperparams batch_size must be a positive integer, got 1.5"),
         ({"gradient_steps": True}, "hyperparams gradient_steps must be a positive integer, got True"),
