@@ -74,6 +74,12 @@
 # p_start_at_goal 0.6 (P2V3S): 0.22-0.23 of the same 100 starts after 138k-167k more,
 # with block 0 kept in place more often.  That is one run, about a standard error ahead,
 # and not passed, so this file keeps 0.25.  A higher target entropy (-2, P2V3E): no gain.
+# Starts with the fingers closed on the top placed block (p_start_holding_top 0.5, P2V3H):
+# level.  From P2V3H's checkpoint at gamma 0.98 instead of sac.yml's 0.95 (P2V3G, twentieth
+# session): 0.23-0.35 of the same 100 starts over 131k env steps, the best 3-block run, but
+# one run and not passed, and its switch came with 5,000 critic-only updates, which a stage
+# change does not give.  A stage can now set it (hyperparams: {gamma: 0.98}); stage 6
+# stays P2V3T's until a 3-block run passes.
 # Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
