@@ -30,6 +30,13 @@ policy's behaviour and the critics evaluate it before the actor follows their gr
 is meant for a model moved to a new task (e.g. a one-block policy put among two blocks),
 whose critics give the actor a wrong gradient on the new inputs at first.
 
+**Warm-up actions** (``warmup_actions``, default ``"random"``: SB3's uniform random actions
+for the first ``learning_starts`` steps).  ``"policy"`` takes the policy's own stochastic
+actions in those steps instead, so that a model started from trained weights on an empty
+replay buffer (``-i`` without ``--replay-buffer``) fills it with its own behaviour before
+any update, e.g. ``-params learning_starts:150000 warmup_actions:policy``: collection
+without updates runs several times faster than training.
+
 Usage::
 
     from sb3_blocks.models import GraphSAC
@@ -45,16 +52,20 @@ not modified.  Models saved by ``GraphSAC`` load with ``SAC.load`` and the other
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Any, ClassVar, Dict, Iterator, Sequence, Type
+from typing import Any, ClassVar, Dict, Iterator, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from stable_baselines3 import SAC
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from torch import Tensor
 
 from sb3_blocks.models.policies import GraphSACPolicy
+
+#: Values of ``warmup_actions``: what acts before ``learning_starts``.
+WARMUP_ACTIONS = ("random", "policy")
 
 
 @contextmanager
@@ -101,8 +112,12 @@ class GraphSAC(SAC):
     :param args: positional arguments of :class:`stable_baselines3.SAC`
     :param critic_warmup_steps: number of first updates (``_n_updates`` below it) in which
         only the critics are trained (see the module docstring); 0 (the default) is SB3's SAC
+    :param warmup_actions: what acts in the first ``learning_starts`` steps: ``"random"`` (the
+        default, SB3's uniform random actions) or ``"policy"`` (the policy's stochastic
+        actions; see the module docstring)
     :param kwargs: keyword arguments of :class:`stable_baselines3.SAC`
-    :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer
+    :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer, or
+        ``warmup_actions`` is neither ``"random"`` nor ``"policy"``
     :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
         to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
     """
@@ -113,13 +128,25 @@ class GraphSAC(SAC):
     }
     fast_train: bool = True
 
-    def __init__(self, *args: Any, critic_warmup_steps: int = 0, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, critic_warmup_steps: int = 0, warmup_actions: str = "random", **kwargs: Any) -> None:
         if isinstance(critic_warmup_steps, bool) or not isinstance(critic_warmup_steps, (int, np.integer)):
             raise ValueError(f"critic_warmup_steps must be an integer >= 0, got {critic_warmup_steps!r}")
         if critic_warmup_steps < 0:
             raise ValueError(f"critic_warmup_steps must be >= 0 (0 turns the warm-up off), got {critic_warmup_steps}")
+        if warmup_actions not in WARMUP_ACTIONS:
+            raise ValueError(f"warmup_actions must be one of {', '.join(WARMUP_ACTIONS)}, got {warmup_actions!r}")
         self.critic_warmup_steps = int(critic_warmup_steps)
+        self.warmup_actions = str(warmup_actions)
         super().__init__(*args, **kwargs)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Optional[ActionNoise] = None, n_envs: int = 1
+    ) -> Tuple[np.ndarray, np.ndarray]:
+        """SB3's exploration action; with ``warmup_actions="policy"`` the policy's own
+        stochastic action also before ``learning_starts`` (SB3 samples uniformly there)."""
+        if self.warmup_actions == "policy":  # set by __init__, which SB3's load runs too
+            learning_starts = 0
+        return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """``gradient_steps`` SAC updates on batches of ``batch_size`` replayed transitions:

@@ -159,13 +159,35 @@ def test_critic_warmup_rejects_bad_values_and_sb3s_step():
         model.train(1, 16)
 
 
+def test_warmup_actions_policy_collects_with_the_policy_before_learning_starts(tmp_path, monkeypatch):
+    constant = np.array([[0.5, -0.25, 0.125, 1.0]], dtype=np.float32)
+    stored = {}
+    for mode in ("random", "policy"):
+        model = _her_model(cls=GraphSAC, policy="GraphPolicy", learning_starts=10_000, warmup_actions=mode)
+        monkeypatch.setattr(model, "predict", lambda obs, deterministic=False: (constant, None))
+        model.learn(60)  # all before learning_starts: no update
+        assert model._n_updates == 0
+        stored[mode] = model.replay_buffer.actions[: model.replay_buffer.pos, 0]
+    np.testing.assert_array_equal(stored["policy"], np.repeat(constant, 60, axis=0))
+    assert not np.isclose(stored["random"], constant).all(axis=-1).any(), "SB3's warm-up should sample uniformly"
+    # Saved and loaded, the model keeps the setting.
+    model.save(tmp_path / "policy_warmup")
+    assert GraphSAC.load(tmp_path / "policy_warmup", env=model.get_env()).warmup_actions == "policy"
+
+
+def test_warmup_actions_rejects_other_values():
+    for bad in ("uniform", None, 1):
+        with pytest.raises(ValueError, match="warmup_actions must be one of random, policy, got"):
+            _her_model(cls=GraphSAC, policy="GraphPolicy", warmup_actions=bad)
+
+
 def test_the_cli_trains_with_graph_sac():
     from sb3_blocks.models.algorithms import algorithms
     from sb3_blocks.training.config import valid_keys
 
     assert algorithms()["sac"] is GraphSAC
-    # GraphSAC takes SAC's arguments and critic_warmup_steps: the config checker sees them all.
-    assert set(valid_keys(GraphSAC)) == set(valid_keys(SAC)) | {"critic_warmup_steps"}
+    # GraphSAC takes SAC's arguments, critic_warmup_steps and warmup_actions: the config checker sees them all.
+    assert set(valid_keys(GraphSAC)) == set(valid_keys(SAC)) | {"critic_warmup_steps", "warmup_actions"}
     assert "learning_starts" in valid_keys(GraphSAC)
 
 
