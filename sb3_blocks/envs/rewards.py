@@ -27,6 +27,12 @@ gripper is more than ``2 eps`` from every real block goal:
   a block held in the air at its goal above an empty base pays as much as the base block
   placed, and a policy settles there (run PRN, BENCHMARKS.md).  Success is unchanged (every
   block placed), and so are the other reward types.
+* With ``released_only=True`` ``Incremental`` counts a block as placed only when the
+  gripper is more than :data:`RELEASE_DISTANCE` from its centre: a block still between the
+  fingers is not placed yet (and, with ``supported_only``, neither are the blocks above
+  it).  Without it, a block held at its goal pays as much as one set down there, and with
+  three blocks a policy settles on holding the middle block instead of letting go of it to
+  fetch the next (BENCHMARKS.md, twenty-second session).  Success is unchanged.
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
 * ``Dense``: ``-sum_i d_i`` over real blocks (batch-safe, unlike the original).
 """
@@ -42,6 +48,11 @@ from sb3_blocks.envs.layout import GOAL_DIM, GRIPPER_GOAL_DIM, goal_dim
 
 #: A block is at its goal when its centre is within this distance (metres).
 DISTANCE_THRESHOLD = 0.05
+
+#: With ``released_only``, a block whose centre is within this distance of the gripper is
+#: held (metres).  A grasped block's centre is ~0-1 cm from the gripper; the block beneath a
+#: held one is a block's width (5 cm) below it, so it stays counted.
+RELEASE_DISTANCE = 0.04
 
 
 def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -78,6 +89,7 @@ def _evaluate(
     distance_threshold: float,
     gripper_away: bool = True,
     supported_only: bool = False,
+    released_only: bool = False,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Rewards and successes, computed from one pass over the distances."""
     achieved, gripper = split_goal(achieved_goal)
@@ -97,6 +109,10 @@ def _evaluate(
         return -misplaced[..., 0].astype(np.float64), success
     if reward_type not in ("Sparse", "Incremental"):
         raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
+    if released_only and reward_type == "Incremental":
+        to_block = achieved - gripper[..., None, :]
+        held = np.einsum("...i,...i->...", to_block, to_block) <= RELEASE_DISTANCE**2
+        misplaced = misplaced | (held & real)
     if supported_only and reward_type == "Incremental":
         misplaced = misplaced | unsupported(desired, misplaced, real)
     if not gripper_away:
@@ -126,6 +142,7 @@ def compute_reward(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
+    released_only: bool = False,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
 
@@ -136,8 +153,12 @@ def compute_reward(
     :param gripper_away: pay ``Sparse``'s and ``Incremental``'s ``+1`` (all placed, gripper away)
     :param supported_only: ``Incremental`` counts a block only once the blocks beneath its goal
         are placed (see the module docstring)
+    :param released_only: ``Incremental`` counts a block only once the gripper has let go of it
+        (more than :data:`RELEASE_DISTANCE` from its centre)
     """
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)[0]
+    return _evaluate(
+        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only
+    )[0]
 
 
 def reward_and_success(
@@ -147,6 +168,9 @@ def reward_and_success(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
+    released_only: bool = False,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)
+    return _evaluate(
+        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only
+    )

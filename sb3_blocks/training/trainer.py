@@ -350,6 +350,11 @@ class Trainer:
         if self.args.verbose >= 1:
             print(f"[sb3_blocks.train] {message}", flush=True)
 
+    def _log_recomputed(self, changed: int, size: int) -> None:
+        """Say how many of a carried buffer's stored rewards this stage's reward changed."""
+        if changed:
+            self._log(f"replay buffer: {changed} of {size} stored rewards recomputed under this env's reward")
+
     # ------------------------------------------------------------ the loop
     def _advance(self) -> bool:
         """Finish the current stage; switch to the next.  False when the curriculum is done."""
@@ -395,7 +400,7 @@ class Trainer:
                 widen_buffer(buffer, self.env.observation_space)
                 self._log(f"replay buffer widened to {block_slots(self.env.observation_space)[0]} block slots")
             if isinstance(buffer, HerReplayBuffer):
-                hand_over(buffer, self.env)
+                self._log_recomputed(hand_over(buffer, self.env), buffer.size())
             self.model.replay_buffer = buffer
         else:
             if same_spaces:
@@ -681,7 +686,7 @@ def start(args: TrainArgs) -> Trainer:
         if trained_agent is not None:
             start_from(trainer.model, trained_agent, algo_class, args.device)
         if replay_buffer is not None:
-            load_buffer(trainer.model, replay_buffer)
+            trainer._log_recomputed(load_buffer(trainer.model, replay_buffer), trainer.model.replay_buffer.size())
     except Exception:
         trainer.close()
         shutil.rmtree(run_dir, ignore_errors=True)

@@ -5,7 +5,8 @@
   of blocks (a new model for another observation space, the same weights);
 * :func:`load_buffer` (``--replay-buffer``): a saved replay buffer, checked against the run's
   spaces (widened to more block slots where the env's are padded), and :func:`hand_over`,
-  which carries a HER buffer into a new env (also at a stage advance);
+  which carries a HER buffer into a new env (also at a stage advance), its stored rewards
+  recomputed under the new env's reward (:func:`recompute_rewards`);
 * :func:`trained_agent_path` and :func:`replay_buffer_path`: what the two CLI arguments name.
 """
 
@@ -15,6 +16,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Optional, Type
 
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -147,18 +149,57 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     model.num_timesteps = model._n_updates = model._episode_num = 0
 
 
-def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> None:
+def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> int:
     """Carry a HER buffer into a new env: end its unfinished episodes where they stop (SB3's
-    ``truncate_last_trajectory``; the new env starts new ones) and relabel with ``env``'s
-    ``compute_reward`` from now on.
+    ``truncate_last_trajectory``; the new env starts new ones), recompute the stored rewards
+    with ``env``'s ``compute_reward`` (:func:`recompute_rewards`), and relabel with it from
+    now on.
 
     :param buffer: the buffer to carry over
     :param env: the env that fills and relabels it from now on
+    :return: how many stored rewards the new env's reward changed
     """
     with warnings.catch_warnings():  # ending the unfinished episodes is intended here
         warnings.simplefilter("ignore", UserWarning)
         buffer.truncate_last_trajectory()
     buffer.env = env
+    return recompute_rewards(buffer, env)
+
+
+def recompute_rewards(buffer: HerReplayBuffer, env: VecEnv, chunk: int = 65536) -> int:
+    """Give every stored transition the reward ``env`` pays for it:
+    ``compute_reward(next achieved goal, desired goal, info)``, as SB3's HER computes the
+    rewards of relabelled goals.  SB3 samples a transition with its real goal at the reward
+    stored when it was collected, so without this a buffer carried into an env of another
+    reward (a stage that changes ``reward_type``, ``distance_threshold`` or a reward option)
+    would train on two rewards at once: the old one for real goals, the new one for
+    relabelled goals.
+
+    :param buffer: a HER buffer; its ``rewards`` are overwritten in place
+    :param env: the env whose ``compute_reward`` (of its first sub-env) gives the rewards
+    :param chunk: transitions per ``compute_reward`` call
+    :return: how many stored rewards changed
+    """
+    size = buffer.buffer_size if buffer.full else buffer.pos
+    changed = 0
+    for start in range(0, size, chunk):
+        stop = min(size, start + chunk)
+        achieved = buffer.next_observations["achieved_goal"][start:stop]
+        desired = buffer.observations["desired_goal"][start:stop]
+        count = achieved.shape[0] * achieved.shape[1]
+        infos = list(buffer.infos[start:stop].reshape(-1)) if buffer.copy_info_dict else [{} for _ in range(count)]
+        rewards = env.env_method(
+            "compute_reward",
+            achieved.reshape(count, *achieved.shape[2:]),
+            desired.reshape(count, *desired.shape[2:]),
+            infos,
+            indices=[0],
+        )[0]
+        stored = buffer.rewards[start:stop]
+        new = np.asarray(rewards, dtype=stored.dtype).reshape(stored.shape)
+        changed += int(np.count_nonzero(new != stored))
+        buffer.rewards[start:stop] = new
+    return changed
 
 
 def replay_buffer_path(path: Optional[str]) -> Optional[Path]:
@@ -185,18 +226,20 @@ def replay_buffer_path(path: Optional[str]) -> Optional[Path]:
     )
 
 
-def load_buffer(model: BaseAlgorithm, path: Path) -> None:
+def load_buffer(model: BaseAlgorithm, path: Path) -> int:
     """Give ``model`` the replay buffer saved at ``path``, checked against its spaces.  A buffer
     of fewer block slots than the env's padded observations is widened to them
-    (:func:`~sb3_blocks.training.slots.widen_buffer`).  A HER buffer samples its rewards from
-    ``model``'s env from now on, and its unfinished last episode is marked as ended where it
-    stops (SB3's ``truncate_last_trajectory``).  The buffer keeps its own capacity (its
+    (:func:`~sb3_blocks.training.slots.widen_buffer`).  A HER buffer takes ``model``'s env
+    (:func:`hand_over`): its stored rewards are recomputed under that env's reward, it samples
+    its relabelled rewards from it from now on, and its unfinished last episode is marked as
+    ended where it stops (SB3's ``truncate_last_trajectory``).  The buffer keeps its own capacity (its
     ``buffer_size``, not the config's).
 
     Security: the buffer file is a pickle, and loading it runs the code it holds.
 
     :param model: an off-policy model
     :param path: the buffer file
+    :return: how many stored rewards the run's env changed (0 for a buffer that is not HER's)
     :raises ConfigError: when the file is no replay buffer, or is one of another class, action
         space, or observation space that cannot be widened to the env's
     """
@@ -228,13 +271,15 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> None:
     model.replay_buffer = buffer
     if isinstance(buffer, HerReplayBuffer):
         assert model.env is not None, "the model has its env before a buffer is loaded"
-        hand_over(buffer, model.env)
+        return hand_over(buffer, model.env)
+    return 0
 
 
 __all__ = [
     "NEW_PARAMETER_SUFFIXES",
     "hand_over",
     "load_buffer",
+    "recompute_rewards",
     "replay_buffer_path",
     "start_from",
     "trained_agent_path",

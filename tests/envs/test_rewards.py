@@ -135,6 +135,78 @@ def test_supported_only_must_be_a_bool():
         FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", supported_only=1)
 
 
+def test_released_only_does_not_count_a_block_between_the_fingers():
+    tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
+    d = np.concatenate([tower.ravel(), np.zeros(3)])
+
+    def state(gripper, offset_1=(0.0, 0.0, 0.0)):
+        blocks = tower.copy()
+        blocks[1] += offset_1
+        return np.concatenate([blocks.ravel(), gripper])
+
+    centre_1 = tower[1]
+    # (gripper, block 1's offset from its goal) -> (original, released_only, with supported_only too)
+    cases = [
+        ((1.3, 0.95, 0.8), (0, 0, 0), 0.0, 0.0, 0.0),  # gripper away: all three count
+        (centre_1 + (0.0, 0.0, 0.005), (0, 0, 0), 0.0, -1.0, -2.0),  # block 1 grasped at its goal
+        (tower[2] + (0.0, 0.0, 0.039), (0, 0, 0), 0.0, -1.0, -1.0),  # 3.9 cm above the top block: held
+        (tower[2] + (0.0, 0.0, 0.041), (0, 0, 0), 0.0, 0.0, 0.0),  # 4.1 cm: let go
+        # grasped 3 cm off its goal (inside eps): the original pays it, released_only does not
+        (centre_1 + (0.03, 0.0, 0.0), (0.03, 0.0, 0.0), 0.0, -1.0, -2.0),
+        # holding block 2 on the tower: the gripper is 5 cm above block 1, which counts
+        (tower[2] + (0.0, 0.0, 0.005), (0, 0, 0), 0.0, -1.0, -1.0),
+    ]
+    for gripper, offset, original, released, both in cases:
+        a = state(np.asarray(gripper, dtype=float), offset)
+        args = dict(gripper_away=False)
+        assert compute_reward(a, d, "Incremental", **args) == original, gripper
+        assert compute_reward(a, d, "Incremental", released_only=True, **args) == released, gripper
+        assert compute_reward(a, d, "Incremental", released_only=True, supported_only=True, **args) == both, gripper
+        for reward in ("Sparse", "Block1Only", "Dense"):  # only Incremental counts blocks
+            assert compute_reward(a, d, reward, released_only=True) == compute_reward(a, d, reward), (reward, gripper)
+        assert is_success(a, d)  # success ignores the gripper
+    # a held block away from its goal is misplaced either way: -1, not -2
+    away = state(centre_1 + (0.2, 0.0, 0.0), (0.2, 0.0, 0.0))
+    assert compute_reward(away, d, "Incremental", gripper_away=False, released_only=True) == -1.0
+    # batched through the env, as HerReplayBuffer calls it; a padded slot (zeros) is never held
+    env = FetchBlockConstructionEnv(
+        n_blocks=3, reward_type="Incremental", gripper_away=False, released_only=True, max_blocks=4
+    )
+    pad = np.zeros(3)
+    batch_a = np.stack([np.concatenate([state(np.asarray(g, dtype=float), o)[:-3], pad, g]) for g, o, *_ in cases])
+    batch_d = np.stack([np.concatenate([d[:-3], pad, pad])] * len(cases))
+    expected = [released for _, _, _, released, _ in cases]
+    np.testing.assert_array_equal(env.compute_reward(batch_a, batch_d, [{}] * len(cases)), expected)
+    origin = np.concatenate([tower.ravel(), pad, pad])  # gripper at the origin, beside the padded slot
+    assert env.compute_reward(origin, np.concatenate([d[:-3], pad, pad]), {}) == 0.0
+
+
+def test_released_only_must_be_a_bool():
+    with pytest.raises(ValueError, match="released_only must be True or False, got 'yes'"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", released_only="yes")
+
+
+def test_released_only_holding_top_start_pays_once_the_block_is_let_go():
+    env = FetchBlockConstructionEnv(
+        n_blocks=2,
+        reward_type="Incremental",
+        stack_only=True,
+        gripper_away=False,
+        released_only=True,
+        p_start_at_goal=1.0,
+        p_start_holding_top=1.0,
+    )
+    obs, _ = env.reset(seed=0)
+    assert env.blocks_at_goal == [0] and env.block_in_gripper == 0, (env.blocks_at_goal, env.block_in_gripper)
+    # holding block 0 at its goal: it does not count yet, block 1 is on the table
+    assert env.compute_reward(obs["achieved_goal"], obs["desired_goal"], {}) == -2.0
+    for _ in range(5):  # open the fingers
+        obs, reward, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0]))
+    for _ in range(5):  # and rise
+        obs, reward, *_ = env.step(np.array([0.0, 0.0, 1.0, 1.0]))
+    assert reward == -1.0, "block 0 let go at its goal counts as placed"
+
+
 @pytest.mark.parametrize("reward", REWARD_TYPES)
 def test_batched_equals_per_sample_including_the_plus_one_case(reward):
     rng = np.random.default_rng(0)

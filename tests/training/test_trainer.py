@@ -553,6 +553,23 @@ def test_replay_buffer_starts_a_new_run_with_that_buffer_under_its_own_reward(tm
     assert config["replay_buffer"] == str(ckpt.latest_checkpoint(first) / "replay_buffer.pkl")
 
 
+def test_replay_buffer_into_a_run_of_another_reward_trains_on_that_reward(tmp_path, capsys):
+    """--replay-buffer of an Incremental run into a Block1Only run: the stored rewards (what
+    SB3 samples with the real goal) are recomputed, and the run says how many changed."""
+    first, saved = run_1to2_blocks(tmp_path)
+    env = ENV2.replace("IncrementalReward", "Block1OnlyReward")
+    trainer = start_with_buffer(tmp_path, first, env, 2, n_timesteps=100, verbose=1)
+    buffer = trainer.model.replay_buffer
+    achieved, desired = buffer.next_observations["achieved_goal"][:300, 0], buffer.observations["desired_goal"][:300, 0]
+    expected = trainer.model.env.env_method("compute_reward", achieved, desired, [{}] * 300, indices=[0])[0]
+    np.testing.assert_array_equal(buffer.rewards[:300, 0], expected)
+    changed = int(np.count_nonzero(saved.rewards[:300, 0] != expected))
+    assert changed > 0, "the test needs stored rewards that the new reward changes"
+    out = capsys.readouterr().out
+    assert f"replay buffer: {changed} of 300 stored rewards recomputed under this env's reward" in out, out
+    trainer.close()
+
+
 def test_replay_buffer_of_fewer_slots_is_widened_to_a_run_padded_to_more(tmp_path, capsys):
     """--replay-buffer of a run padded to 2 slots into a 3-block run padded to 3: the buffer
     is re-padded (a 2-block stage's data into a 3-block stage)."""
