@@ -78,9 +78,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  With
     ``supported_only=True``, ``Incremental`` counts a block as placed only when the blocks
     beneath its goal are placed too (a tower pays bottom-up; a block held in the air above an
-    empty base pays nothing).  With ``released_only=True``, ``Incremental`` counts a block as
-    placed only when the gripper is more than 4 cm from its centre (a block at its goal but
-    still held pays nothing until it is let go).  ``Block1Only``: -1 while block 0 is misplaced, else 0.
+    empty base pays nothing).  With ``released_only=True``, ``Incremental`` counts a block whose
+    goal rests on another block's goal as placed only when the gripper is more than 4 cm
+    from its centre (a block set on the tower but still held pays nothing until it is let
+    go).  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
     **Starting State**
@@ -137,9 +138,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
     :param p_start_holding_top: probability that, when some blocks start at their goals, the
         gripper starts holding the highest of them at its goal (``block_in_gripper``)
-    :param released_only: ``Incremental`` counts a block as placed only when the gripper is
-        more than ``rewards.RELEASE_DISTANCE`` (4 cm) from its centre (False, the original:
-        a held block counts)
+    :param released_only: ``Incremental`` counts a block whose goal rests on another block's
+        goal as placed only when the gripper is more than ``rewards.RELEASE_DISTANCE`` (4 cm)
+        from its centre (False, the original: a held block counts)
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering

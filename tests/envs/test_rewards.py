@@ -135,7 +135,7 @@ def test_supported_only_must_be_a_bool():
         FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", supported_only=1)
 
 
-def test_released_only_does_not_count_a_block_between_the_fingers():
+def test_released_only_does_not_count_a_block_between_the_fingers_on_the_tower():
     tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
     d = np.concatenate([tower.ravel(), np.zeros(3)])
 
@@ -155,6 +155,9 @@ def test_released_only_does_not_count_a_block_between_the_fingers():
         (centre_1 + (0.03, 0.0, 0.0), (0.03, 0.0, 0.0), 0.0, -1.0, -2.0),
         # holding block 2 on the tower: the gripper is 5 cm above block 1, which counts
         (tower[2] + (0.0, 0.0, 0.005), (0, 0, 0), 0.0, -1.0, -1.0),
+        # block 0's goal is on the table: held there, it counts (as relabelled goals of blocks
+        # lying where they are do, so touching a block on the table costs nothing)
+        (tower[0] + (0.0, 0.0, 0.005), (0, 0, 0), 0.0, 0.0, 0.0),
     ]
     for gripper, offset, original, released, both in cases:
         a = state(np.asarray(gripper, dtype=float), offset)
@@ -168,6 +171,13 @@ def test_released_only_does_not_count_a_block_between_the_fingers():
     # a held block away from its goal is misplaced either way: -1, not -2
     away = state(centre_1 + (0.2, 0.0, 0.0), (0.2, 0.0, 0.0))
     assert compute_reward(away, d, "Incremental", gripper_away=False, released_only=True) == -1.0
+    # goals with nothing beneath are exempt: side by side on the table, or in the air 2 blocks
+    # above another goal (not resting on it); goals 1 cm apart in height are not stacked
+    for goal_1 in ((1.36, 0.7, TABLE_Z), (1.3, 0.7, TABLE_Z + 0.1), (1.3, 0.7, TABLE_Z + 0.01)):
+        pair = np.array([[1.3, 0.7, TABLE_Z], goal_1])
+        held = np.concatenate([pair.ravel(), pair[1] + (0.0, 0.0, 0.005)])
+        d_pair = np.concatenate([pair.ravel(), np.zeros(3)])
+        assert compute_reward(held, d_pair, "Incremental", gripper_away=False, released_only=True) == 0.0, goal_1
     # batched through the env, as HerReplayBuffer calls it; a padded slot (zeros) is never held
     env = FetchBlockConstructionEnv(
         n_blocks=3, reward_type="Incremental", gripper_away=False, released_only=True, max_blocks=4
@@ -188,7 +198,7 @@ def test_released_only_must_be_a_bool():
 
 def test_released_only_holding_top_start_pays_once_the_block_is_let_go():
     env = FetchBlockConstructionEnv(
-        n_blocks=2,
+        n_blocks=3,
         reward_type="Incremental",
         stack_only=True,
         gripper_away=False,
@@ -196,15 +206,16 @@ def test_released_only_holding_top_start_pays_once_the_block_is_let_go():
         p_start_at_goal=1.0,
         p_start_holding_top=1.0,
     )
-    obs, _ = env.reset(seed=0)
-    assert env.blocks_at_goal == [0] and env.block_in_gripper == 0, (env.blocks_at_goal, env.block_in_gripper)
-    # holding block 0 at its goal: it does not count yet, block 1 is on the table
+    seed = next(s for s in range(50) if env.reset(seed=s) and env.blocks_at_goal == [0, 1])
+    obs, _ = env.reset(seed=seed)
+    assert env.block_in_gripper == 1, env.block_in_gripper
+    # holding block 1 on block 0: it does not count yet; block 2 is on the table
     assert env.compute_reward(obs["achieved_goal"], obs["desired_goal"], {}) == -2.0
     for _ in range(5):  # open the fingers
         obs, reward, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0]))
     for _ in range(5):  # and rise
         obs, reward, *_ = env.step(np.array([0.0, 0.0, 1.0, 1.0]))
-    assert reward == -1.0, "block 0 let go at its goal counts as placed"
+    assert reward == -1.0, "block 1 let go on block 0 counts as placed"
 
 
 @pytest.mark.parametrize("reward", REWARD_TYPES)
