@@ -78,10 +78,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  With
     ``supported_only=True``, ``Incremental`` counts a block as placed only when the blocks
     beneath its goal are placed too (a tower pays bottom-up; a block held in the air above an
-    empty base pays nothing).  With ``released_only=True``, ``Incremental`` counts a block whose
-    goal rests on another block's goal as placed only when the gripper is more than 4 cm
-    from its centre (a block set on the tower but still held pays nothing until it is let
-    go).  ``Block1Only``: -1 while block 0 is misplaced, else 0.
+    empty base pays nothing).  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
     **Starting State**
@@ -138,9 +135,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
     :param p_start_holding_top: probability that, when some blocks start at their goals, the
         gripper starts holding the highest of them at its goal (``block_in_gripper``)
-    :param released_only: ``Incremental`` counts a block whose goal rests on another block's
-        goal as placed only when the gripper is more than ``rewards.RELEASE_DISTANCE`` (4 cm)
-        from its centre (False, the original: a held block counts)
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
@@ -152,8 +146,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       once, time limit as truncation, block velocities zeroed at reset).  Later options
       (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
-      with a given seed are what they were before it.  ``released_only`` (issue 13) changes
-      rewards only.
+      with a given seed are what they were before it.
     """
 
     def __init__(
@@ -178,7 +171,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         supported_only: bool = False,
         help_next_block: bool = False,
         p_start_holding_top: float = 0.0,
-        released_only: bool = False,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -202,7 +194,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             supported_only,
             help_next_block,
             p_start_holding_top,
-            released_only,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -217,7 +208,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             ("gripper_away", gripper_away),
             ("supported_only", supported_only),
             ("help_next_block", help_next_block),
-            ("released_only", released_only),
         ):
             if not isinstance(setting, (bool, np.bool_)):
                 raise ValueError(f"{flag} must be True or False, got {setting!r}")
@@ -246,7 +236,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
-        self.released_only = bool(released_only)
         self.help_next_block = bool(help_next_block)
         size = self.render_size
         super().__init__(
@@ -336,7 +325,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.distance_threshold,
             self.gripper_away,
             self.supported_only,
-            self.released_only,
         )
 
     def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:

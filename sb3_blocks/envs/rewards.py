@@ -27,17 +27,6 @@ gripper is more than ``2 eps`` from every real block goal:
   a block held in the air at its goal above an empty base pays as much as the base block
   placed, and a policy settles there (run PRN, BENCHMARKS.md).  Success is unchanged (every
   block placed), and so are the other reward types.
-* With ``released_only=True`` ``Incremental`` counts a block whose goal rests on another
-  block's goal (within a block's width in x and y, half a block to a block and a half
-  lower) as placed only when the gripper is more than :data:`RELEASE_DISTANCE` from its
-  centre: a block set on the tower but still between the fingers is not placed yet (and,
-  with ``supported_only``, neither are the blocks above it).  Without it, a block held at
-  its goal pays as much as one set down there, and with three blocks a policy settles on
-  holding the middle block instead of letting go of it to fetch the next (BENCHMARKS.md,
-  twenty-second session).  Goals on the table or in the air with nothing beneath are
-  exempt: HER's relabelled goals are mostly "every block stays where it is", and a
-  release rule for every block made touching any block cost, which drove the gripper away
-  from the blocks (run P2V3GR).  Success is unchanged.
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
 * ``Dense``: ``-sum_i d_i`` over real blocks (batch-safe, unlike the original).
 """
@@ -53,11 +42,6 @@ from sb3_blocks.envs.layout import GOAL_DIM, GRIPPER_GOAL_DIM, goal_dim
 
 #: A block is at its goal when its centre is within this distance (metres).
 DISTANCE_THRESHOLD = 0.05
-
-#: With ``released_only``, a block whose centre is within this distance of the gripper is
-#: held (metres).  A grasped block's centre is ~0-1 cm from the gripper; the block beneath a
-#: held one is a block's width (5 cm) below it, so it stays counted.
-RELEASE_DISTANCE = 0.04
 
 
 def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -87,20 +71,6 @@ def unsupported(desired: np.ndarray, misplaced: np.ndarray, real: np.ndarray) ->
     return np.any(beneath & misplaced[..., None, :], axis=-1)
 
 
-def rests_on_a_block(desired: np.ndarray, real: np.ndarray) -> np.ndarray:
-    """Blocks ``(..., M)`` whose goal rests on another real block's goal: less than
-    :data:`BLOCK_SIZE` apart in x and y, and half a block to a block and a half lower.
-
-    :param desired: block goals ``(..., M, 3)``
-    :param real: ``(..., M)``, False for padded slots
-    """
-    dxy = desired[..., :, None, :2] - desired[..., None, :, :2]  # (..., i, j, 2)
-    column = np.einsum("...k,...k->...", dxy, dxy) < BLOCK_SIZE**2
-    drop = desired[..., :, None, 2] - desired[..., None, :, 2]  # how much lower j's goal is than i's
-    below = (drop > 0.5 * BLOCK_SIZE) & (drop < 1.5 * BLOCK_SIZE)
-    return np.any(column & below & real[..., None, :] & real[..., :, None], axis=-1)
-
-
 def _evaluate(
     achieved_goal: np.ndarray,
     desired_goal: np.ndarray,
@@ -108,7 +78,6 @@ def _evaluate(
     distance_threshold: float,
     gripper_away: bool = True,
     supported_only: bool = False,
-    released_only: bool = False,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Rewards and successes, computed from one pass over the distances."""
     achieved, gripper = split_goal(achieved_goal)
@@ -128,10 +97,6 @@ def _evaluate(
         return -misplaced[..., 0].astype(np.float64), success
     if reward_type not in ("Sparse", "Incremental"):
         raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
-    if released_only and reward_type == "Incremental":
-        to_block = achieved - gripper[..., None, :]
-        held = np.einsum("...i,...i->...", to_block, to_block) <= RELEASE_DISTANCE**2
-        misplaced = misplaced | (held & real & rests_on_a_block(desired, real))
     if supported_only and reward_type == "Incremental":
         misplaced = misplaced | unsupported(desired, misplaced, real)
     if not gripper_away:
@@ -161,7 +126,6 @@ def compute_reward(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
-    released_only: bool = False,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
 
@@ -172,13 +136,8 @@ def compute_reward(
     :param gripper_away: pay ``Sparse``'s and ``Incremental``'s ``+1`` (all placed, gripper away)
     :param supported_only: ``Incremental`` counts a block only once the blocks beneath its goal
         are placed (see the module docstring)
-    :param released_only: ``Incremental`` counts a block whose goal rests on another block's
-        only once the gripper has let go of it (more than :data:`RELEASE_DISTANCE` from its
-        centre; see the module docstring)
     """
-    return _evaluate(
-        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only
-    )[0]
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)[0]
 
 
 def reward_and_success(
@@ -188,9 +147,6 @@ def reward_and_success(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
-    released_only: bool = False,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
-    return _evaluate(
-        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only
-    )
+    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)
