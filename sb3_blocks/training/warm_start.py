@@ -180,7 +180,7 @@ def recompute_rewards(buffer: HerReplayBuffer, env: VecEnv, chunk: int = 65536) 
     :param chunk: transitions per ``compute_reward`` call
     :return: how many stored rewards changed
     """
-    size = buffer.buffer_size if buffer.full else buffer.pos
+    size = buffer.size()
     changed = 0
     for start in range(0, size, chunk):
         stop = min(size, start + chunk)

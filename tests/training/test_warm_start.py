@@ -27,8 +27,8 @@ def filled_buffer(steps=200):
     return model.replay_buffer
 
 
-def other_reward_env(**kwargs):
-    return DummyVecEnv([lambda: gym.make(ENV2.replace("Incremental", "Block1Only"), max_episode_steps=50, **kwargs)])
+def other_reward_env():
+    return DummyVecEnv([lambda: gym.make(ENV2.replace("Incremental", "Block1Only"), max_episode_steps=50)])
 
 
 def test_hand_over_recomputes_every_stored_reward_under_the_new_env():
