@@ -12,6 +12,9 @@ prints the share of episodes in which
 * ``first0``: the first block lifted (more than 2.5 cm) is block 0,
 * ``swapped``: at the last step a block is within 2.5 cm of another block's goal (e.g.
   block 2 on block 0 where block 1 belongs),
+* ``held_end``: both fingers touch a block at the last step (``info["held"]``),
+* ``failed_held``: the episode fails with a block still held at the last step (a block
+  kept in the gripper instead of the next one fetched),
 * ``success``: every block is at its goal at the last step,
 
 the mean number of blocks at their own goals at the last step (``placed``), and the mean
@@ -97,12 +100,14 @@ def placement(
         # block i within half the threshold of goal j: the goals of a tower are one threshold apart
         near = np.linalg.norm(blocks[:n, None] - goals[None], axis=-1) < DISTANCE_THRESHOLD / 2
         swapped = float((near & ~np.eye(n, dtype=bool)).any())
+        held = float(np.any(np.asarray(info["held"]) > 0))
+        success = float(info["is_success"])
         rows.append(
             [start0, ever0, float(at_goal[0]), end1, lift0, float(first == 0), swapped, float(at_goal.sum())]
-            + [closest, final, float(info["is_success"])]
+            + [closest, final, held, held * (1.0 - success), success]
         )
     names = ["start0", "ever0", "end0", "end1", "lift0", "first0", "swapped", "placed"]
-    names += ["closest_gripper_to_block0", "final_gripper_to_block0"]
+    names += ["closest_gripper_to_block0", "final_gripper_to_block0", "held_end", "failed_held"]
     return dict(zip(names + ["success"], np.mean(rows, axis=0).tolist()))
 
 

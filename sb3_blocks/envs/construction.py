@@ -41,6 +41,24 @@ def _block_range(n_blocks: Union[int, Sequence[int]]) -> Tuple[int, int]:
     return low, high
 
 
+def held_from_info(info: Any, batch_ndim: int) -> np.ndarray:
+    """The ``"held"`` entries of one info dict (``batch_ndim`` 0) or of a sequence of them
+    (``batch_ndim`` 1), stacked: ``(M,)`` or ``(B, M)``.
+
+    :raises ValueError: when an info has no ``"held"`` (e.g. a HerReplayBuffer that does not
+        store infos), naming the fix
+    """
+    infos = [info] if batch_ndim == 0 else list(info if info is not None else [])
+    try:
+        held = np.stack([np.asarray(item["held"], dtype=np.float64) for item in infos])
+    except (KeyError, TypeError) as error:
+        raise ValueError(
+            "released_only computes rewards from each transition's info['held']; got infos without it: "
+            "give HerReplayBuffer copy_info_dict=True (replay_buffer_kwargs)"
+        ) from error
+    return held[0] if batch_ndim == 0 else held
+
+
 class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     """Stack, arrange or build with N blocks using a Fetch arm.
 
@@ -78,7 +96,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  With
     ``supported_only=True``, ``Incremental`` counts a block as placed only when the blocks
     beneath its goal are placed too (a tower pays bottom-up; a block held in the air above an
-    empty base pays nothing).  ``Block1Only``: -1 while block 0 is misplaced, else 0.
+    empty base pays nothing).  With ``released_only=True``, ``Incremental`` also counts a block
+    as misplaced while the gripper holds it (both fingers touch it) if its goal rests on another
+    block's goal: a tower level pays once it is let go of.  Success never depends on these
+    options.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
     **Starting State**
@@ -106,7 +127,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     Never terminates.  Truncated after ``50 * N`` steps: by the ``TimeLimit`` of the
     registered ids; with a drawn number of blocks, by the env itself at ``50 * N`` for the
     drawn ``N`` (``info["n_blocks"]``).  ``info["is_success"]`` is 1.0 when every block is
-    within ``eps`` of its goal.
+    within ``eps`` of its goal.  ``info["held"]`` ``(M,)`` is 1.0 for each block that both
+    fingers touch (from MuJoCo's contacts), else 0.0.
 
     **Arguments**
 
@@ -135,6 +157,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
     :param p_start_holding_top: probability that, when some blocks start at their goals, the
         gripper starts holding the highest of them at its goal (``block_in_gripper``)
+    :param released_only: ``Incremental`` counts a held block whose goal rests on another
+        block's goal as misplaced (False, the original, pays a held block at its goal); its
+        :meth:`compute_reward` reads ``info["held"]``, so a HerReplayBuffer needs
+        ``copy_info_dict=True`` (:attr:`reward_reads_info`)
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
@@ -146,7 +172,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       once, time limit as truncation, block velocities zeroed at reset).  Later options
       (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
-      with a given seed are what they were before it.
+      with a given seed are what they were before it.  ``info["held"]`` and ``released_only``
+      (issue 13, twenty-third session) change no reward, start or seed at their defaults.
     """
 
     def __init__(
@@ -171,6 +198,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         supported_only: bool = False,
         help_next_block: bool = False,
         p_start_holding_top: float = 0.0,
+        released_only: bool = False,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -194,6 +222,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             supported_only,
             help_next_block,
             p_start_holding_top,
+            released_only,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -208,6 +237,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             ("gripper_away", gripper_away),
             ("supported_only", supported_only),
             ("help_next_block", help_next_block),
+            ("released_only", released_only),
         ):
             if not isinstance(setting, (bool, np.bool_)):
                 raise ValueError(f"{flag} must be True or False, got {setting!r}")
@@ -219,6 +249,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             max_blocks = high  # a drawn number of blocks always needs padding
         if simple_case and low < 2:
             raise ValueError("simple_case needs n_blocks >= 2 (one block starts at its goal)")
+        if released_only and reward_type != "Incremental":
+            raise ValueError(f"released_only changes the Incremental reward only; reward_type is {reward_type!r}")
         if not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
         self.n_blocks_range = (low, high)
@@ -237,6 +269,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
         self.help_next_block = bool(help_next_block)
+        self.released_only = bool(released_only)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -315,9 +348,18 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         placeable = goal_lib.placeable_blocks(self.goal, self.height_offset, self.blocks_at_goal, free)
         return placeable or list(free)
 
-    def _reward_and_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Tuple[Any, Any]:
-        """The one reward hook: rewards and successes of goals ``(..., 3M + 3)``.  Step,
-        :meth:`compute_reward` and :meth:`_is_success` all go through it."""
+    @property
+    def reward_reads_info(self) -> bool:
+        """Whether :meth:`compute_reward` reads ``info`` (``released_only``: ``info["held"]``);
+        a HerReplayBuffer must then store every transition's info (``copy_info_dict=True``)."""
+        return self.released_only
+
+    def _reward_and_success(
+        self, achieved_goal: np.ndarray, desired_goal: np.ndarray, held: Optional[np.ndarray] = None
+    ) -> Tuple[Any, Any]:
+        """The one reward hook: rewards and successes of goals ``(..., 3M + 3)`` (``held``:
+        ``(..., M)``, read by ``released_only``).  Step, :meth:`compute_reward` and
+        :meth:`_is_success` all go through it."""
         return rewards.reward_and_success(
             achieved_goal,
             desired_goal,
@@ -325,14 +367,22 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.distance_threshold,
             self.gripper_away,
             self.supported_only,
+            self.released_only,
+            held,
         )
 
     def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:
-        return self._reward_and_success(achieved_goal, desired_goal)[1]
+        held = self.held_blocks() if self.released_only else None
+        return self._reward_and_success(achieved_goal, desired_goal, held)[1]
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
-        """Rewards for goals of shape ``(3M + 3,)`` or batches ``(B, 3M + 3)`` (``info`` is unused)."""
-        return self._reward_and_success(achieved_goal, desired_goal)[0]
+        """Rewards for goals of shape ``(3M + 3,)`` or batches ``(B, 3M + 3)``.
+
+        ``info`` is read only with ``released_only``: one step's info dict, or one per row of
+        the batch (what SB3's HerReplayBuffer passes with ``copy_info_dict=True``), each with
+        the ``"held"`` entry that :meth:`step` puts there."""
+        held = held_from_info(info, np.ndim(achieved_goal) - 1) if self.released_only else None
+        return self._reward_and_success(achieved_goal, desired_goal, held)[0]
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
         return False
@@ -365,8 +415,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self._simulate()
         self._elapsed_steps += 1
         obs = self._get_obs()
-        reward, success = self._reward_and_success(obs["achieved_goal"], obs["desired_goal"])
-        info = {"is_success": float(success), "n_blocks": self.n_active}
+        held = self.held_blocks()
+        reward, success = self._reward_and_success(obs["achieved_goal"], obs["desired_goal"], held)
+        info = {"is_success": float(success), "n_blocks": self.n_active, "held": held}
         terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
         truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
         if self.render_mode == "human":
@@ -377,4 +428,5 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         return {
             "is_success": float(self._is_success(obs["achieved_goal"], obs["desired_goal"])),
             "n_blocks": self.n_active,
+            "held": self.held_blocks(),
         }

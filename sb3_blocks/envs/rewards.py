@@ -27,13 +27,22 @@ gripper is more than ``2 eps`` from every real block goal:
   a block held in the air at its goal above an empty base pays as much as the base block
   placed, and a policy settles there (run PRN, BENCHMARKS.md).  Success is unchanged (every
   block placed), and so are the other reward types.
+* With ``released_only=True`` ``Incremental`` also counts as misplaced a block that the
+  gripper holds (``held``, from the fingers' contacts, see
+  :meth:`~sb3_blocks.envs.robot.FetchBlocksBaseEnv.held_blocks`) when its goal rests on
+  another block's goal: a tower level pays once it is let go of.  Without it, a block held
+  at its goal pays as much as one placed there, and policies keep holding it instead of
+  fetching the next (run P2V3GP, BENCHMARKS.md).  Blocks whose goal is on the table pay
+  while held, so that grasping a block and putting it down is never worse than leaving it.
+  Holding is a property of the state, not of the goal, so hindsight relabelling keeps it
+  (HerReplayBuffer must store each transition's info: ``copy_info_dict=True``).
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
 * ``Dense``: ``-sum_i d_i`` over real blocks (batch-safe, unlike the original).
 """
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -54,21 +63,39 @@ def split_goal(goal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return blocks, goal[..., -GRIPPER_GOAL_DIM:]
 
 
-def unsupported(desired: np.ndarray, misplaced: np.ndarray, real: np.ndarray) -> np.ndarray:
-    """Blocks ``(..., M)`` with a misplaced block beneath their goal.
-
-    Block ``j`` is beneath block ``i`` when their goals are less than :data:`BLOCK_SIZE` apart
-    in x and y and ``j``'s is lower by more than half a block.
+def beneath(desired: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """``(..., M, M)``: entry ``(i, j)`` is True when block ``j``'s goal lies beneath block
+    ``i``'s: less than :data:`BLOCK_SIZE` apart in x and y, and lower by more than half a block.
 
     :param desired: block goals ``(..., M, 3)``
-    :param misplaced: ``(..., M)``, whether each block is away from its goal
     :param real: ``(..., M)``, False for padded slots
     """
     dxy = desired[..., :, None, :2] - desired[..., None, :, :2]  # (..., i, j, 2)
     column = np.einsum("...k,...k->...", dxy, dxy) < BLOCK_SIZE**2
     lower = desired[..., None, :, 2] < desired[..., :, None, 2] - 0.5 * BLOCK_SIZE  # j lower than i
-    beneath = column & lower & real[..., None, :] & real[..., :, None]
-    return np.any(beneath & misplaced[..., None, :], axis=-1)
+    return column & lower & real[..., None, :] & real[..., :, None]
+
+
+def unsupported(desired: np.ndarray, misplaced: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """Blocks ``(..., M)`` with a misplaced block beneath their goal (see :func:`beneath`).
+
+    :param desired: block goals ``(..., M, 3)``
+    :param misplaced: ``(..., M)``, whether each block is away from its goal
+    :param real: ``(..., M)``, False for padded slots
+    """
+    return np.any(beneath(desired, real) & misplaced[..., None, :], axis=-1)
+
+
+def held_on_block(desired: np.ndarray, held: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """Blocks ``(..., M)`` that the gripper holds and whose goal rests on another block's goal.
+
+    :param desired: block goals ``(..., M, 3)``
+    :param held: ``(..., M)``, nonzero where the gripper holds the block
+    :param real: ``(..., M)``, False for padded slots
+    """
+    if held.shape != real.shape:
+        raise ValueError(f"held must have one entry per block slot, shape {real.shape}; got shape {held.shape}")
+    return (held != 0) & np.any(beneath(desired, real), axis=-1)
 
 
 def _evaluate(
@@ -78,6 +105,8 @@ def _evaluate(
     distance_threshold: float,
     gripper_away: bool = True,
     supported_only: bool = False,
+    released_only: bool = False,
+    held: Optional[np.ndarray] = None,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Rewards and successes, computed from one pass over the distances."""
     achieved, gripper = split_goal(achieved_goal)
@@ -99,6 +128,10 @@ def _evaluate(
         raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
     if supported_only and reward_type == "Incremental":
         misplaced = misplaced | unsupported(desired, misplaced, real)
+    if released_only and reward_type == "Incremental":
+        if held is None:
+            raise ValueError("released_only needs held (which blocks the gripper holds, one entry per block slot)")
+        misplaced = misplaced | held_on_block(desired, np.asarray(held, dtype=np.float64), real)
     if not gripper_away:
         if reward_type == "Sparse":
             return np.where(success, 0.0, -1.0), success
@@ -109,7 +142,7 @@ def _evaluate(
     if reward_type == "Sparse":
         return np.where(success, far.astype(np.float64), -1.0), success
     count = np.sum(misplaced, axis=-1).astype(np.float64)
-    return np.where(success, far.astype(np.float64), -count), success
+    return np.where(count == 0, far.astype(np.float64), -count), success
 
 
 def is_success(
@@ -126,6 +159,8 @@ def compute_reward(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
+    released_only: bool = False,
+    held: Optional[np.ndarray] = None,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
 
@@ -136,8 +171,13 @@ def compute_reward(
     :param gripper_away: pay ``Sparse``'s and ``Incremental``'s ``+1`` (all placed, gripper away)
     :param supported_only: ``Incremental`` counts a block only once the blocks beneath its goal
         are placed (see the module docstring)
+    :param released_only: ``Incremental`` counts a held block whose goal rests on another
+        block's goal as misplaced (see the module docstring)
+    :param held: ``(..., M)``, nonzero where the gripper holds the block (needed by ``released_only``)
     """
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)[0]
+    return _evaluate(
+        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only, held
+    )[0]
 
 
 def reward_and_success(
@@ -147,6 +187,10 @@ def reward_and_success(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
+    released_only: bool = False,
+    held: Optional[np.ndarray] = None,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
-    return _evaluate(achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only)
+    return _evaluate(
+        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only, held
+    )

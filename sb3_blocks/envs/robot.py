@@ -144,6 +144,9 @@ class FetchBlocksBaseEnv(gym.Env):
         self._block_site = np.array([m.site(f"object{i}").id for i in range(n)])
         self._block_body = np.array([m.body(f"object{i}").id for i in range(n)])
         self._block_geom = np.array([m.geom(f"object{i}").id for i in range(n)])
+        # The geoms of each finger (right, left): a block touched by both is held.
+        finger_bodies = [m.body(f"robot0:{side}_gripper_finger_link").id for side in ("r", "l")]
+        self._finger_geoms = [np.flatnonzero(m.geom_bodyid == body) for body in finger_bodies]
         self._target_site = np.array([m.site(f"target{i}").id for i in range(n)])
         self._geom_rgba = m.geom_rgba[self._block_geom].copy()
         self._site_rgba = m.site_rgba[self._target_site].copy()
@@ -356,6 +359,21 @@ class FetchBlocksBaseEnv(gym.Env):
     def block_positions(self) -> np.ndarray:
         """Current centres of the active blocks, ``(n_active, 3)``."""
         return self.data.site_xpos[self._block_site[: self.n_active]].copy()
+
+    def held_blocks(self) -> np.ndarray:
+        """Which block slots the gripper holds, ``(n_slots,)`` float (1.0 or 0.0): an active
+        block is held when MuJoCo reports a contact of its geom with both fingers (one finger
+        alone pushes; it does not hold).  Padded slots are 0."""
+        d = self.data
+        contacts = d.contact[: d.ncon]
+        first, second = np.asarray(contacts.geom1), np.asarray(contacts.geom2)
+        blocks = self._block_geom[: self.n_active]
+        held = np.zeros(self.n_slots)
+        held[: self.n_active] = 1.0
+        for finger in self._finger_geoms:  # the geoms each finger touches
+            touched = np.r_[second[np.isin(first, finger)], first[np.isin(second, finger)]]
+            held[: self.n_active] *= np.isin(blocks, touched)
+        return held
 
     def physics_state(self) -> Tuple[np.ndarray, np.ndarray]:
         """Copies of ``qpos`` and ``qvel`` (for tests and debugging)."""

@@ -606,6 +606,44 @@ def _check_learning_starts(resolved: Dict[str, Any], algo_class: Type[BaseAlgori
         )
 
 
+def stages_reading_info(curriculum: Curriculum) -> List[int]:
+    """The stages whose training env computes rewards from each transition's info
+    (``reward_reads_info``, e.g. ``released_only``): a HER buffer must store infos for them."""
+    reading = []
+    for index, stage in enumerate(curriculum.stages):
+        env = build_env(stage.env, **stage.env_kwargs)
+        try:
+            if getattr(env.unwrapped, "reward_reads_info", False):
+                reading.append(index)
+        finally:
+            env.close()
+    return reading
+
+
+def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Optional[List[int]]:
+    """Set ``copy_info_dict=True`` in a HER buffer's kwargs when a stage's reward reads
+    infos (SB3's default, False, would relabel those stages with empty infos); a config that
+    sets it False for such a stage is an error.  Returns the stages that read infos, or None
+    when nothing changed."""
+    buffer_class = resolved.get("replay_buffer_class")
+    if not (isinstance(buffer_class, type) and issubclass(buffer_class, HerReplayBuffer)):
+        return None
+    reading = stages_reading_info(curriculum)
+    if not reading:
+        return None
+    kwargs = dict(resolved.get("replay_buffer_kwargs") or {})
+    if kwargs.get("copy_info_dict", True) is False:
+        raise ConfigError(
+            f"stage {reading[0]} computes rewards from each transition's info (released_only), "
+            "but replay_buffer_kwargs sets copy_info_dict: false; remove it or set it true"
+        )
+    if kwargs.get("copy_info_dict"):
+        return None
+    kwargs["copy_info_dict"] = True
+    resolved["replay_buffer_kwargs"] = kwargs
+    return reading
+
+
 def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
     """Apply ``--eval-freq`` / ``--eval-episodes`` (a new run's or a resumed one's)."""
     if args.eval_freq is not None:
@@ -658,6 +696,7 @@ def start(args: TrainArgs) -> Trainer:
     curriculum = _curriculum_for(args, env_kwargs, eval_env_kwargs)
     if replay_buffer is None:
         _check_learning_starts(resolved, algo_class, curriculum.stages[args.start_stage].env, n_envs)
+    reading_info = _store_infos_if_read(resolved, curriculum)
     get_device(args.device)  # fails early on an unknown device string
     name = curriculum.stages[0].env if args.env else Path(args.curriculum or DEFAULT_CURRICULUM).stem
     run_dir = next_run_dir(args.log_folder, args.algo, name)
@@ -677,6 +716,11 @@ def start(args: TrainArgs) -> Trainer:
     ]
     state = {"stage": args.start_stage, "history": skipped}
     trainer = Trainer(args, run_dir, algo_class, resolved, curriculum, n_envs, n_timesteps, state)
+    if reading_info:
+        trainer._log(
+            f"replay buffer stores every transition's info (copy_info_dict): stage(s) "
+            f"{', '.join(map(str, reading_info))} compute rewards from it"
+        )
     # A fresh folder of our own: if building the envs or the model fails, remove it again.
     run_dir.mkdir(parents=True, exist_ok=False)
     try:

@@ -241,7 +241,8 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> int:
     :param path: the buffer file
     :return: how many stored rewards the run's env changed (0 for a buffer that is not HER's)
     :raises ConfigError: when the file is no replay buffer, or is one of another class, action
-        space, or observation space that cannot be widened to the env's
+        space, or observation space that cannot be widened to the env's, or a HER buffer without
+        stored infos for a run whose buffer must store them (``copy_info_dict``)
     """
     if not isinstance(model, OffPolicyAlgorithm):
         raise ConfigError(f"--replay-buffer needs an off-policy algorithm, not {type(model).__name__}")
@@ -268,6 +269,12 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> int:
         widen_buffer(buffer, model.observation_space)
     if buffer.n_envs != model.n_envs:
         raise ConfigError(f"replay buffer {path} was filled by {buffer.n_envs} env(s), this run has {model.n_envs}")
+    infos_needed = bool(model.replay_buffer_kwargs.get("copy_info_dict"))
+    if isinstance(buffer, HerReplayBuffer) and infos_needed and not buffer.copy_info_dict:
+        raise ConfigError(
+            f"replay buffer {path} stores no infos (copy_info_dict False), but this run's reward reads them "
+            "(released_only): start without --replay-buffer"
+        )
     model.replay_buffer = buffer
     if isinstance(buffer, HerReplayBuffer):
         assert model.env is not None, "the model has its env before a buffer is loaded"

@@ -25,7 +25,8 @@ def test_gymnasium_and_sb3_checkers_pass(n, case, reward):
     obs, info = env.reset(seed=1)
     assert obs["observation"].shape == (10 + 15 * n,)
     assert obs["achieved_goal"].shape == obs["desired_goal"].shape == (3 * n + 3,)
-    assert set(info) == {"is_success", "n_blocks"}
+    assert set(info) == {"is_success", "n_blocks", "held"}
+    np.testing.assert_array_equal(info["held"], np.zeros(n))  # nothing between the fingers at the start
 
 
 def test_observation_layout_matches_the_simulation():
@@ -117,6 +118,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         supported_only=True,
         help_next_block=True,
         p_start_holding_top=0.5,
+        released_only=True,
     )
     names = [
         "n_blocks_range",
@@ -134,6 +136,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "supported_only",
         "help_next_block",
         "p_start_holding_top",
+        "released_only",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

@@ -135,6 +135,60 @@ def test_supported_only_must_be_a_bool():
         FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", supported_only=1)
 
 
+def test_released_only_counts_a_held_block_on_another_block_as_misplaced():
+    tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
+    d = np.concatenate([tower.ravel(), np.zeros(3)])
+    a = np.concatenate([tower.ravel(), tower[2] + (0.0, 0.0, 0.01)])  # every block at its goal
+    kwargs = dict(gripper_away=False, released_only=True)
+    # held -> reward: the base block (goal on the table) pays while held, the levels above do not
+    cases = {(0, 0, 0): 0.0, (1, 0, 0): 0.0, (0, 1, 0): -1.0, (0, 0, 1): -1.0, (0, 1, 1): -2.0}
+    for held, expected in cases.items():
+        assert compute_reward(a, d, "Incremental", held=np.array(held), **kwargs) == expected, held
+        assert compute_reward(a, d, "Incremental", gripper_away=False, held=np.array(held)) == 0.0  # option off
+        assert is_success(a, d)  # success does not depend on the fingers
+    # with the +1 of gripper_away: a complete tower pays it only once nothing on a block is held
+    assert compute_reward(a, d, "Incremental", released_only=True, held=np.array([0, 0, 1])) == -1.0
+    far = np.concatenate([tower.ravel(), (1.3, 0.95, 0.8)])
+    assert compute_reward(far, d, "Incremental", released_only=True, held=np.zeros(3)) == 1.0
+    # a held block away from its goal is counted once; with supported_only both rules apply
+    moved = a.copy()
+    moved[3:6] += (0.2, 0.0, 0.0)  # block 1 away: block 2 above a gap
+    assert compute_reward(moved, d, "Incremental", held=np.array([0, 1, 0]), **kwargs) == -1.0
+    assert compute_reward(moved, d, "Incremental", supported_only=True, held=np.array([0, 0, 1]), **kwargs) == -2.0
+    # goals side by side on the table: holding never costs
+    row = np.array([[1.3, 0.7, TABLE_Z], [1.36, 0.7, TABLE_Z]])
+    a_row, d_row = goals(row)
+    assert compute_reward(a_row, d_row, "Incremental", released_only=True, held=np.ones(2)) == 1.0  # gripper away
+    # batched: one held row per sample
+    held = np.array(list(cases))
+    batch = compute_reward(np.stack([a] * len(cases)), np.stack([d] * len(cases)), "Incremental", held=held, **kwargs)
+    np.testing.assert_array_equal(batch, list(cases.values()))
+    with pytest.raises(ValueError, match="released_only needs held"):
+        compute_reward(a, d, "Incremental", released_only=True)
+    with pytest.raises(ValueError, match=r"held must have one entry per block slot, shape \(3,\); got shape \(2,\)"):
+        compute_reward(a, d, "Incremental", released_only=True, held=np.zeros(2))
+
+
+def test_released_only_env_reads_held_from_each_info_and_names_the_fix_without_it():
+    env = FetchBlockConstructionEnv(
+        n_blocks=2, reward_type="Incremental", stack_only=True, gripper_away=False, released_only=True, max_blocks=3
+    )
+    assert env.reward_reads_info
+    tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05]])
+    a = np.concatenate([tower.ravel(), np.zeros(3), tower[1]])
+    d = np.concatenate([tower.ravel(), np.zeros(6)])
+    infos = np.array([{"held": np.array([0.0, 1.0, 0.0])}, {"held": np.zeros(3)}, {"held": np.array([1.0, 0, 0])}])
+    np.testing.assert_array_equal(env.compute_reward(np.stack([a] * 3), np.stack([d] * 3), infos), [-1.0, 0.0, 0.0])
+    assert env.compute_reward(a, d, infos[0]) == -1.0
+    with pytest.raises(ValueError, match=r"info\['held'\].*copy_info_dict=True"):
+        env.compute_reward(np.stack([a] * 2), np.stack([d] * 2), [{}, {}])
+    assert not FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental").reward_reads_info
+    with pytest.raises(ValueError, match="released_only changes the Incremental reward only; reward_type is 'Sparse'"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Sparse", released_only=True)
+    with pytest.raises(ValueError, match="released_only must be True or False, got 1"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", released_only=1)
+
+
 @pytest.mark.parametrize("reward", REWARD_TYPES)
 def test_batched_equals_per_sample_including_the_plus_one_case(reward):
     rng = np.random.default_rng(0)
@@ -183,3 +237,35 @@ def test_step_reward_equals_compute_reward_on_its_goals():
         assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         rewards.add(reward)
     assert rewards <= {-2.0, -1.0, 0.0, 1.0}
+
+
+def test_held_comes_from_both_fingers_touching_and_released_only_pays_once_let_go():
+    env = FetchBlockConstructionEnv(
+        n_blocks=3,
+        reward_type="Incremental",
+        stack_only=True,
+        p_start_at_goal=1.0,
+        p_start_holding_top=1.0,
+        gripper_away=False,
+        supported_only=True,
+        released_only=True,
+    )
+    seen = set()
+    for seed in range(4):
+        obs, info = env.reset(seed=seed)
+        placed, top = env.blocks_at_goal, env.block_in_gripper
+        expected = np.zeros(3)
+        expected[top] = 1.0
+        np.testing.assert_array_equal(info["held"], expected)  # the block beneath is touched by neither finger
+        seen.add(len(placed))
+        obs, reward, *_, info = env.step(np.zeros(4))  # still holding: a held level on a block does not count
+        np.testing.assert_array_equal(info["held"], expected)
+        on_block = len(placed) >= 2  # the held top rests on block 0 (else it is block 0, on the table)
+        assert reward == -(3 - len(placed)) - float(on_block)
+        assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        for _ in range(8):  # open the fingers: the block stays at its goal and now counts
+            obs, reward, *_, info = env.step(np.array([0.0, 0.0, 0.0, 1.0]))
+        np.testing.assert_array_equal(info["held"], np.zeros(3))
+        assert reward == -(3 - len(placed))
+        assert np.linalg.norm(obs["achieved_goal"][3 * top : 3 * top + 3] - env.goal[top]) < env.distance_threshold
+    assert seen == {1, 2}

@@ -14,8 +14,9 @@ import pytest
 import torch
 import yaml
 from stable_baselines3 import SAC
-from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file
 
+from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.models.algorithms import load_networks
 from sb3_blocks.models.sac import GraphSAC
 from sb3_blocks.train import main
@@ -724,3 +725,69 @@ def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_model_at_the_step_reached_then
     assert model.num_timesteps == step  # model.zip and the checkpoint are the same step
     assert main(["--resume", str(run), "-n", "100", "--verbose", "0"]) == 0
     assert SAC.load(run / "model.zip", env=make(1, reward_type="Incremental")).num_timesteps == step + 100
+
+
+RELEASED = ["--env-kwargs", "released_only:True", "gripper_away:False"]
+
+
+def test_a_reward_that_reads_infos_gets_a_buffer_that_stores_them_and_keeps_it_on_resume(tmp_path, capsys):
+    """released_only computes rewards from info["held"]: the run's HER buffer stores every
+    transition's info (SB3's copy_info_dict, off by default), trains on it, and a resumed run
+    goes on with the same buffer."""
+    assert main(cli_args(tmp_path, "--env", ENV2, "-n", "300", "--eval-freq", "1000", "--verbose", "1", *RELEASED)) == 0
+    assert "replay buffer stores every transition's info (copy_info_dict): stage(s) 0 compute rewards" in (
+        capsys.readouterr().out
+    )
+    run = only_run(tmp_path)
+    data, _, _ = load_from_zip_file(run / "model.zip")
+    assert data["replay_buffer_kwargs"]["copy_info_dict"] is True
+    buffer = load_from_pkl(ckpt.latest_checkpoint(run) / "replay_buffer.pkl")
+    assert buffer.copy_info_dict and buffer.size() == 300
+    infos = buffer.infos[:300, 0]
+    assert all(info["held"].shape == (2,) for info in infos)
+    env = FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", released_only=True, gripper_away=False)
+    stored = env.compute_reward(
+        buffer.next_observations["achieved_goal"][:300, 0], buffer.observations["desired_goal"][:300, 0], infos
+    )
+    np.testing.assert_array_equal(buffer.rewards[:300, 0], stored)  # the step's reward is the relabelling one
+    assert main(["--resume", str(run), "-n", "100", "--verbose", "0"]) == 0  # 100 more steps
+    resumed = load_from_pkl(ckpt.latest_checkpoint(run) / "replay_buffer.pkl")
+    assert resumed.copy_info_dict and resumed.size() == 400
+    assert all("held" in info for info in resumed.infos[:400, 0])
+
+
+def test_a_reward_that_reads_infos_refuses_a_buffer_that_drops_them(tmp_path, capsys):
+    """copy_info_dict false for a released_only stage, or a stored buffer without infos into
+    such a run: one line naming the fix, and no run folder."""
+    conf = write_conf(
+        tmp_path, replay_buffer_kwargs="dict(n_sampled_goal=2, goal_selection_strategy='future', copy_info_dict=False)"
+    )
+    args = ["-f", str(tmp_path / "logs"), "-conf", str(conf), "--verbose", "0", "--env", ENV2, *RELEASED]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "stage 0 computes rewards from each transition's info (released_only)" in err
+    assert "copy_info_dict: false; remove it or set it true" in err
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("config.yml"))
+    assert main(cli_args(tmp_path, "--env", ENV2, "-n", "200", "--eval-freq", "1000")) == 0
+    first = only_run(tmp_path)
+    second = tmp_path / "second"
+    assert (
+        main(
+            [
+                "-f",
+                str(second),
+                "-conf",
+                str(write_conf(tmp_path)),
+                "--verbose",
+                "0",
+                "--env",
+                ENV2,
+                *RELEASED,
+                "--replay-buffer",
+                str(first),
+            ]
+        )
+        == 2
+    )
+    assert "stores no infos (copy_info_dict False), but this run's reward reads them" in capsys.readouterr().err
+    assert not second.exists() or not any(second.rglob("config.yml"))
