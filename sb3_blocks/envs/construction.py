@@ -53,7 +53,7 @@ def held_from_info(info: Any, batch_ndim: int) -> np.ndarray:
         held = np.stack([np.asarray(item["held"], dtype=np.float64) for item in infos])
     except (KeyError, TypeError) as error:
         raise ValueError(
-            "released_only computes rewards from each transition's info['held']; got infos without it: "
+            "held_penalty computes rewards from each transition's info['held']; got infos without it: "
             "give HerReplayBuffer copy_info_dict=True (replay_buffer_kwargs)"
         ) from error
     return held[0] if batch_ndim == 0 else held
@@ -96,10 +96,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     section 6.3) and 0 otherwise (``gripper_away=False``: always 0).  With
     ``supported_only=True``, ``Incremental`` counts a block as placed only when the blocks
     beneath its goal are placed too (a tower pays bottom-up; a block held in the air above an
-    empty base pays nothing).  With ``released_only=True``, ``Incremental`` also counts a block
-    as misplaced while the gripper holds it (both fingers touch it) if its goal rests on another
-    block's goal: a tower level pays once it is let go of.  Success never depends on these
-    options.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
+    empty base pays nothing).  With ``held_penalty = p > 0``, ``Incremental`` counts a block at
+    its goal as ``p`` of a misplaced block while the gripper holds it (both fingers touch it)
+    if its goal rests on another block's goal: a tower level pays in full once let go of.
+    Success never depends on these options.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
     **Starting State**
@@ -157,8 +157,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
     :param p_start_holding_top: probability that, when some blocks start at their goals, the
         gripper starts holding the highest of them at its goal (``block_in_gripper``)
-    :param released_only: ``Incremental`` counts a held block whose goal rests on another
-        block's goal as misplaced (False, the original, pays a held block at its goal); its
+    :param held_penalty: in [0, 1]: ``Incremental`` counts a held block at its goal, when that
+        goal rests on another block's goal, as this much of a misplaced block (0, the
+        original, pays it as placed; 1 pays only released levels); above 0 its
         :meth:`compute_reward` reads ``info["held"]``, so a HerReplayBuffer needs
         ``copy_info_dict=True`` (:attr:`reward_reads_info`)
     :param width: frame width (default ``render_size``)
@@ -172,7 +173,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       once, time limit as truncation, block velocities zeroed at reset).  Later options
       (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
-      with a given seed are what they were before it.  ``info["held"]`` and ``released_only``
+      with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
       (issue 13, twenty-third session) change no reward, start or seed at their defaults.
     """
 
@@ -198,7 +199,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         supported_only: bool = False,
         help_next_block: bool = False,
         p_start_holding_top: float = 0.0,
-        released_only: bool = False,
+        held_penalty: float = 0.0,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -222,7 +223,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             supported_only,
             help_next_block,
             p_start_holding_top,
-            released_only,
+            held_penalty,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -237,7 +238,6 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             ("gripper_away", gripper_away),
             ("supported_only", supported_only),
             ("help_next_block", help_next_block),
-            ("released_only", released_only),
         ):
             if not isinstance(setting, (bool, np.bool_)):
                 raise ValueError(f"{flag} must be True or False, got {setting!r}")
@@ -249,8 +249,12 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             max_blocks = high  # a drawn number of blocks always needs padding
         if simple_case and low < 2:
             raise ValueError("simple_case needs n_blocks >= 2 (one block starts at its goal)")
-        if released_only and reward_type != "Incremental":
-            raise ValueError(f"released_only changes the Incremental reward only; reward_type is {reward_type!r}")
+        if isinstance(held_penalty, bool) or not isinstance(held_penalty, (int, float)) or not 0 <= held_penalty <= 1:
+            raise ValueError(
+                f"held_penalty must be a number in [0, 1] (a share of a misplaced block), got {held_penalty!r}"
+            )
+        if held_penalty > 0 and reward_type != "Incremental":
+            raise ValueError(f"held_penalty changes the Incremental reward only; reward_type is {reward_type!r}")
         if not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
         self.n_blocks_range = (low, high)
@@ -269,7 +273,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
         self.help_next_block = bool(help_next_block)
-        self.released_only = bool(released_only)
+        self.held_penalty = float(held_penalty)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -350,15 +354,15 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
 
     @property
     def reward_reads_info(self) -> bool:
-        """Whether :meth:`compute_reward` reads ``info`` (``released_only``: ``info["held"]``);
+        """Whether :meth:`compute_reward` reads ``info`` (``held_penalty > 0``: ``info["held"]``);
         a HerReplayBuffer must then store every transition's info (``copy_info_dict=True``)."""
-        return self.released_only
+        return self.held_penalty > 0
 
     def _reward_and_success(
         self, achieved_goal: np.ndarray, desired_goal: np.ndarray, held: Optional[np.ndarray] = None
     ) -> Tuple[Any, Any]:
         """The one reward hook: rewards and successes of goals ``(..., 3M + 3)`` (``held``:
-        ``(..., M)``, read by ``released_only``).  Step, :meth:`compute_reward` and
+        ``(..., M)``, read when ``held_penalty > 0``).  Step, :meth:`compute_reward` and
         :meth:`_is_success` all go through it."""
         return rewards.reward_and_success(
             achieved_goal,
@@ -367,21 +371,21 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.distance_threshold,
             self.gripper_away,
             self.supported_only,
-            self.released_only,
+            self.held_penalty,
             held,
         )
 
     def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:
-        held = self.held_blocks() if self.released_only else None
+        held = self.held_blocks() if self.reward_reads_info else None
         return self._reward_and_success(achieved_goal, desired_goal, held)[1]
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
         """Rewards for goals of shape ``(3M + 3,)`` or batches ``(B, 3M + 3)``.
 
-        ``info`` is read only with ``released_only``: one step's info dict, or one per row of
+        ``info`` is read only when ``held_penalty > 0``: one step's info dict, or one per row of
         the batch (what SB3's HerReplayBuffer passes with ``copy_info_dict=True``), each with
         the ``"held"`` entry that :meth:`step` puts there."""
-        held = held_from_info(info, np.ndim(achieved_goal) - 1) if self.released_only else None
+        held = held_from_info(info, np.ndim(achieved_goal) - 1) if self.reward_reads_info else None
         return self._reward_and_success(achieved_goal, desired_goal, held)[0]
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:

@@ -27,13 +27,15 @@ gripper is more than ``2 eps`` from every real block goal:
   a block held in the air at its goal above an empty base pays as much as the base block
   placed, and a policy settles there (run PRN, BENCHMARKS.md).  Success is unchanged (every
   block placed), and so are the other reward types.
-* With ``released_only=True`` ``Incremental`` also counts as misplaced a block that the
-  gripper holds (``held``, from the fingers' contacts, see
-  :meth:`~sb3_blocks.envs.robot.FetchBlocksBaseEnv.held_blocks`) when its goal rests on
-  another block's goal: a tower level pays once it is let go of.  Without it, a block held
-  at its goal pays as much as one placed there, and policies keep holding it instead of
+* With ``held_penalty = p > 0`` ``Incremental`` counts a block that is at its goal but held
+  by the gripper (``held``, from the fingers' contacts, see
+  :meth:`~sb3_blocks.envs.robot.FetchBlocksBaseEnv.held_blocks`) as ``p`` of a misplaced
+  block when its goal rests on another block's goal: a tower level pays in full once it is
+  let go of (``p = 1``: only then).  Without it (``p = 0``, the original), a block held at
+  its goal pays as much as one placed there, and policies keep holding it instead of
   fetching the next (run P2V3GP, BENCHMARKS.md).  Blocks whose goal is on the table pay
   while held, so that grasping a block and putting it down is never worse than leaving it.
+  ``p = 1`` collapsed the 3-block run it was switched on in (P2V3GC, BENCHMARKS.md).
   Holding is a property of the state, not of the goal, so hindsight relabelling keeps it
   (HerReplayBuffer must store each transition's info: ``copy_info_dict=True``).
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
@@ -105,7 +107,7 @@ def _evaluate(
     distance_threshold: float,
     gripper_away: bool = True,
     supported_only: bool = False,
-    released_only: bool = False,
+    held_penalty: float = 0.0,
     held: Optional[np.ndarray] = None,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Rewards and successes, computed from one pass over the distances."""
@@ -128,20 +130,21 @@ def _evaluate(
         raise ValueError(f"unknown reward type {reward_type!r}; valid values: Sparse, Incremental, Block1Only, Dense")
     if supported_only and reward_type == "Incremental":
         misplaced = misplaced | unsupported(desired, misplaced, real)
-    if released_only and reward_type == "Incremental":
+    count = np.sum(misplaced, axis=-1).astype(np.float64)
+    if held_penalty > 0 and reward_type == "Incremental":
         if held is None:
-            raise ValueError("released_only needs held (which blocks the gripper holds, one entry per block slot)")
-        misplaced = misplaced | held_on_block(desired, np.asarray(held, dtype=np.float64), real)
+            raise ValueError("held_penalty needs held (which blocks the gripper holds, one entry per block slot)")
+        held_placed = held_on_block(desired, np.asarray(held, dtype=np.float64), real) & ~misplaced
+        count = count + held_penalty * np.sum(held_placed, axis=-1)
     if not gripper_away:
         if reward_type == "Sparse":
             return np.where(success, 0.0, -1.0), success
-        return -np.sum(misplaced, axis=-1).astype(np.float64), success
+        return -count, success
     to_gripper = desired - gripper[..., None, :]
     near = np.einsum("...i,...i->...", to_gripper, to_gripper) <= (2.0 * distance_threshold) ** 2
     far = ~np.any(near & real, axis=-1)
     if reward_type == "Sparse":
         return np.where(success, far.astype(np.float64), -1.0), success
-    count = np.sum(misplaced, axis=-1).astype(np.float64)
     return np.where(count == 0, far.astype(np.float64), -count), success
 
 
@@ -159,7 +162,7 @@ def compute_reward(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
-    released_only: bool = False,
+    held_penalty: float = 0.0,
     held: Optional[np.ndarray] = None,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
@@ -171,12 +174,13 @@ def compute_reward(
     :param gripper_away: pay ``Sparse``'s and ``Incremental``'s ``+1`` (all placed, gripper away)
     :param supported_only: ``Incremental`` counts a block only once the blocks beneath its goal
         are placed (see the module docstring)
-    :param released_only: ``Incremental`` counts a held block whose goal rests on another
-        block's goal as misplaced (see the module docstring)
-    :param held: ``(..., M)``, nonzero where the gripper holds the block (needed by ``released_only``)
+    :param held_penalty: ``Incremental`` counts a held block at its goal, when that goal rests
+        on another block's goal, as this much of a misplaced block (see the module docstring)
+    :param held: ``(..., M)``, nonzero where the gripper holds the block (needed when
+        ``held_penalty > 0``)
     """
     return _evaluate(
-        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only, held
+        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, held_penalty, held
     )[0]
 
 
@@ -187,10 +191,10 @@ def reward_and_success(
     distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
-    released_only: bool = False,
+    held_penalty: float = 0.0,
     held: Optional[np.ndarray] = None,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
     return _evaluate(
-        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, released_only, held
+        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, held_penalty, held
     )

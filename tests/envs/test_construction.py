@@ -118,7 +118,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         supported_only=True,
         help_next_block=True,
         p_start_holding_top=0.5,
-        released_only=True,
+        held_penalty=0.5,
     )
     names = [
         "n_blocks_range",
@@ -136,7 +136,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "supported_only",
         "help_next_block",
         "p_start_holding_top",
-        "released_only",
+        "held_penalty",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

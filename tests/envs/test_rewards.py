@@ -135,43 +135,47 @@ def test_supported_only_must_be_a_bool():
         FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", supported_only=1)
 
 
-def test_released_only_counts_a_held_block_on_another_block_as_misplaced():
+def test_held_penalty_counts_a_held_block_at_its_goal_on_another_block_as_part_misplaced():
     tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
     d = np.concatenate([tower.ravel(), np.zeros(3)])
     a = np.concatenate([tower.ravel(), tower[2] + (0.0, 0.0, 0.01)])  # every block at its goal
-    kwargs = dict(gripper_away=False, released_only=True)
-    # held -> reward: the base block (goal on the table) pays while held, the levels above do not
+    # held -> reward at held_penalty 1 and 0.5: the base block (goal on the table) pays while
+    # held, the levels above pay (1 - penalty) while held
     cases = {(0, 0, 0): 0.0, (1, 0, 0): 0.0, (0, 1, 0): -1.0, (0, 0, 1): -1.0, (0, 1, 1): -2.0}
     for held, expected in cases.items():
-        assert compute_reward(a, d, "Incremental", held=np.array(held), **kwargs) == expected, held
+        for penalty in (1.0, 0.5):
+            reward = compute_reward(a, d, "Incremental", gripper_away=False, held_penalty=penalty, held=np.array(held))
+            assert reward == penalty * expected, (held, penalty)
         assert compute_reward(a, d, "Incremental", gripper_away=False, held=np.array(held)) == 0.0  # option off
         assert is_success(a, d)  # success does not depend on the fingers
     # with the +1 of gripper_away: a complete tower pays it only once nothing on a block is held
-    assert compute_reward(a, d, "Incremental", released_only=True, held=np.array([0, 0, 1])) == -1.0
+    assert compute_reward(a, d, "Incremental", held_penalty=0.5, held=np.array([0, 0, 1])) == -0.5
     far = np.concatenate([tower.ravel(), (1.3, 0.95, 0.8)])
-    assert compute_reward(far, d, "Incremental", released_only=True, held=np.zeros(3)) == 1.0
-    # a held block away from its goal is counted once; with supported_only both rules apply
+    assert compute_reward(far, d, "Incremental", held_penalty=1.0, held=np.zeros(3)) == 1.0
+    # a held block away from its goal counts once, as misplaced; with supported_only both rules apply
     moved = a.copy()
     moved[3:6] += (0.2, 0.0, 0.0)  # block 1 away: block 2 above a gap
+    kwargs = dict(gripper_away=False, held_penalty=0.5)
     assert compute_reward(moved, d, "Incremental", held=np.array([0, 1, 0]), **kwargs) == -1.0
+    assert compute_reward(moved, d, "Incremental", held=np.array([0, 0, 1]), **kwargs) == -1.5
     assert compute_reward(moved, d, "Incremental", supported_only=True, held=np.array([0, 0, 1]), **kwargs) == -2.0
     # goals side by side on the table: holding never costs
     row = np.array([[1.3, 0.7, TABLE_Z], [1.36, 0.7, TABLE_Z]])
     a_row, d_row = goals(row)
-    assert compute_reward(a_row, d_row, "Incremental", released_only=True, held=np.ones(2)) == 1.0  # gripper away
+    assert compute_reward(a_row, d_row, "Incremental", held_penalty=1.0, held=np.ones(2)) == 1.0  # gripper away
     # batched: one held row per sample
     held = np.array(list(cases))
     batch = compute_reward(np.stack([a] * len(cases)), np.stack([d] * len(cases)), "Incremental", held=held, **kwargs)
-    np.testing.assert_array_equal(batch, list(cases.values()))
-    with pytest.raises(ValueError, match="released_only needs held"):
-        compute_reward(a, d, "Incremental", released_only=True)
+    np.testing.assert_array_equal(batch, [0.5 * v for v in cases.values()])
+    with pytest.raises(ValueError, match="held_penalty needs held"):
+        compute_reward(a, d, "Incremental", held_penalty=1.0)
     with pytest.raises(ValueError, match=r"held must have one entry per block slot, shape \(3,\); got shape \(2,\)"):
-        compute_reward(a, d, "Incremental", released_only=True, held=np.zeros(2))
+        compute_reward(a, d, "Incremental", held_penalty=1.0, held=np.zeros(2))
 
 
-def test_released_only_env_reads_held_from_each_info_and_names_the_fix_without_it():
+def test_held_penalty_env_reads_held_from_each_info_and_names_the_fix_without_it():
     env = FetchBlockConstructionEnv(
-        n_blocks=2, reward_type="Incremental", stack_only=True, gripper_away=False, released_only=True, max_blocks=3
+        n_blocks=2, reward_type="Incremental", stack_only=True, gripper_away=False, held_penalty=1.0, max_blocks=3
     )
     assert env.reward_reads_info
     tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05]])
@@ -183,10 +187,12 @@ def test_released_only_env_reads_held_from_each_info_and_names_the_fix_without_i
     with pytest.raises(ValueError, match=r"info\['held'\].*copy_info_dict=True"):
         env.compute_reward(np.stack([a] * 2), np.stack([d] * 2), [{}, {}])
     assert not FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental").reward_reads_info
-    with pytest.raises(ValueError, match="released_only changes the Incremental reward only; reward_type is 'Sparse'"):
-        FetchBlockConstructionEnv(n_blocks=2, reward_type="Sparse", released_only=True)
-    with pytest.raises(ValueError, match="released_only must be True or False, got 1"):
-        FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", released_only=1)
+    assert not FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", held_penalty=0.0).reward_reads_info
+    with pytest.raises(ValueError, match="held_penalty changes the Incremental reward only; reward_type is 'Sparse'"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Sparse", held_penalty=0.5)
+    for bad in (1.5, -0.1, True, "half"):
+        with pytest.raises(ValueError, match=r"held_penalty must be a number in \[0, 1\]"):
+            FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", held_penalty=bad)
 
 
 @pytest.mark.parametrize("reward", REWARD_TYPES)
@@ -239,7 +245,7 @@ def test_step_reward_equals_compute_reward_on_its_goals():
     assert rewards <= {-2.0, -1.0, 0.0, 1.0}
 
 
-def test_held_comes_from_both_fingers_touching_and_released_only_pays_once_let_go():
+def test_held_comes_from_both_fingers_touching_and_held_penalty_pays_once_let_go():
     env = FetchBlockConstructionEnv(
         n_blocks=3,
         reward_type="Incremental",
@@ -248,7 +254,7 @@ def test_held_comes_from_both_fingers_touching_and_released_only_pays_once_let_g
         p_start_holding_top=1.0,
         gripper_away=False,
         supported_only=True,
-        released_only=True,
+        held_penalty=1.0,
     )
     seen = set()
     for seed in range(4):

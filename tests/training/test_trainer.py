@@ -727,11 +727,11 @@ def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_model_at_the_step_reached_then
     assert SAC.load(run / "model.zip", env=make(1, reward_type="Incremental")).num_timesteps == step + 100
 
 
-RELEASED = ["--env-kwargs", "released_only:True", "gripper_away:False"]
+RELEASED = ["--env-kwargs", "held_penalty:0.5", "gripper_away:False"]
 
 
 def test_a_reward_that_reads_infos_gets_a_buffer_that_stores_them_and_keeps_it_on_resume(tmp_path, capsys):
-    """released_only computes rewards from info["held"]: the run's HER buffer stores every
+    """held_penalty computes rewards from info["held"]: the run's HER buffer stores every
     transition's info (SB3's copy_info_dict, off by default), trains on it, and a resumed run
     goes on with the same buffer."""
     assert main(cli_args(tmp_path, "--env", ENV2, "-n", "300", "--eval-freq", "1000", "--verbose", "1", *RELEASED)) == 0
@@ -745,7 +745,7 @@ def test_a_reward_that_reads_infos_gets_a_buffer_that_stores_them_and_keeps_it_o
     assert buffer.copy_info_dict and buffer.size() == 300
     infos = buffer.infos[:300, 0]
     assert all(info["held"].shape == (2,) for info in infos)
-    env = FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", released_only=True, gripper_away=False)
+    env = FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", held_penalty=0.5, gripper_away=False)
     stored = env.compute_reward(
         buffer.next_observations["achieved_goal"][:300, 0], buffer.observations["desired_goal"][:300, 0], infos
     )
@@ -757,7 +757,7 @@ def test_a_reward_that_reads_infos_gets_a_buffer_that_stores_them_and_keeps_it_o
 
 
 def test_a_reward_that_reads_infos_refuses_a_buffer_that_drops_them(tmp_path, capsys):
-    """copy_info_dict false for a released_only stage, or a stored buffer without infos into
+    """copy_info_dict false for a held_penalty stage, or a stored buffer without infos into
     such a run: one line naming the fix, and no run folder."""
     conf = write_conf(
         tmp_path, replay_buffer_kwargs="dict(n_sampled_goal=2, goal_selection_strategy='future', copy_info_dict=False)"
@@ -765,7 +765,7 @@ def test_a_reward_that_reads_infos_refuses_a_buffer_that_drops_them(tmp_path, ca
     args = ["-f", str(tmp_path / "logs"), "-conf", str(conf), "--verbose", "0", "--env", ENV2, *RELEASED]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "stage 0 computes rewards from each transition's info (released_only)" in err
+    assert "stage 0 computes rewards from each transition's info (held_penalty)" in err
     assert "copy_info_dict: false; remove it or set it true" in err
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("config.yml"))
     assert main(cli_args(tmp_path, "--env", ENV2, "-n", "200", "--eval-freq", "1000")) == 0
