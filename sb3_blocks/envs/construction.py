@@ -98,7 +98,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     beneath its goal are placed too (a tower pays bottom-up; a block held in the air above an
     empty base pays nothing).  With ``held_penalty = p > 0``, ``Incremental`` counts a block at
     its goal as ``p`` of a misplaced block while the gripper holds it (both fingers touch it)
-    if its goal rests on another block's goal: a tower level pays in full once let go of.
+    if its goal rests on another block's goal and another block is still misplaced: a tower
+    level pays in full once let go of (a finished construction always does).
     Success never depends on these options.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
@@ -158,8 +159,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param p_start_holding_top: probability that, when some blocks start at their goals, the
         gripper starts holding the highest of them at its goal (``block_in_gripper``)
     :param held_penalty: in [0, 1]: ``Incremental`` counts a held block at its goal, when that
-        goal rests on another block's goal, as this much of a misplaced block (0, the
-        original, pays it as placed; 1 pays only released levels); above 0 its
+        goal rests on another block's goal and another block is misplaced, as this much of a
+        misplaced block (0, the original, pays it as placed; 1 pays only released levels);
+        above 0 its
         :meth:`compute_reward` reads ``info["held"]``, so a HerReplayBuffer needs
         ``copy_info_dict=True`` (:attr:`reward_reads_info`)
     :param width: frame width (default ``render_size``)

@@ -30,12 +30,15 @@ gripper is more than ``2 eps`` from every real block goal:
 * With ``held_penalty = p > 0`` ``Incremental`` counts a block that is at its goal but held
   by the gripper (``held``, from the fingers' contacts, see
   :meth:`~sb3_blocks.envs.robot.FetchBlocksBaseEnv.held_blocks`) as ``p`` of a misplaced
-  block when its goal rests on another block's goal: a tower level pays in full once it is
-  let go of (``p = 1``: only then).  Without it (``p = 0``, the original), a block held at
-  its goal pays as much as one placed there, and policies keep holding it instead of
-  fetching the next (run P2V3GP, BENCHMARKS.md).  Blocks whose goal is on the table pay
-  while held, so that grasping a block and putting it down is never worse than leaving it.
-  ``p = 1`` collapsed the 3-block run it was switched on in (P2V3GC, BENCHMARKS.md).
+  block when its goal rests on another block's goal and some other block is still away
+  from its goal: a tower level pays in full once it is let go of, so that the next block
+  can be fetched.  Without it (``p = 0``, the original), a block held at its goal pays as
+  much as one placed there, and policies keep holding it instead of fetching the next (run
+  P2V3GP, BENCHMARKS.md).  Blocks whose goal is on the table pay while held, so that
+  grasping a block and putting it down is never worse than leaving it; and once every block
+  is placed nothing held costs, since the policies that reach it never let the last block go
+  (P2V3GC: a penalty there too, at ``p = 1``, lowered every finished tower to what two
+  released levels pay and collapsed the run).
   Holding is a property of the state, not of the goal, so hindsight relabelling keeps it
   (HerReplayBuffer must store each transition's info: ``copy_info_dict=True``).
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
@@ -135,6 +138,7 @@ def _evaluate(
         if held is None:
             raise ValueError("held_penalty needs held (which blocks the gripper holds, one entry per block slot)")
         held_placed = held_on_block(desired, np.asarray(held, dtype=np.float64), real) & ~misplaced
+        held_placed &= ~success[..., None]  # a finished construction pays in full, held or not
         count = count + held_penalty * np.sum(held_placed, axis=-1)
     if not gripper_away:
         if reward_type == "Sparse":
@@ -175,7 +179,8 @@ def compute_reward(
     :param supported_only: ``Incremental`` counts a block only once the blocks beneath its goal
         are placed (see the module docstring)
     :param held_penalty: ``Incremental`` counts a held block at its goal, when that goal rests
-        on another block's goal, as this much of a misplaced block (see the module docstring)
+        on another block's goal and another block is misplaced, as this much of a misplaced
+        block (see the module docstring)
     :param held: ``(..., M)``, nonzero where the gripper holds the block (needed when
         ``held_penalty > 0``)
     """

@@ -135,55 +135,57 @@ def test_supported_only_must_be_a_bool():
         FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", supported_only=1)
 
 
-def test_held_penalty_counts_a_held_block_at_its_goal_on_another_block_as_part_misplaced():
+def test_held_penalty_counts_a_held_level_of_an_unfinished_tower_as_part_misplaced():
     tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
     d = np.concatenate([tower.ravel(), np.zeros(3)])
-    a = np.concatenate([tower.ravel(), tower[2] + (0.0, 0.0, 0.01)])  # every block at its goal
-    # held -> reward at held_penalty 1 and 0.5: the base block (goal on the table) pays while
-    # held, the levels above pay (1 - penalty) while held
-    cases = {(0, 0, 0): 0.0, (1, 0, 0): 0.0, (0, 1, 0): -1.0, (0, 0, 1): -1.0, (0, 1, 1): -2.0}
-    for held, expected in cases.items():
-        for penalty in (1.0, 0.5):
-            reward = compute_reward(a, d, "Incremental", gripper_away=False, held_penalty=penalty, held=np.array(held))
-            assert reward == penalty * expected, (held, penalty)
-        assert compute_reward(a, d, "Incremental", gripper_away=False, held=np.array(held)) == 0.0  # option off
-        assert is_success(a, d)  # success does not depend on the fingers
-    # with the +1 of gripper_away: a complete tower pays it only once nothing on a block is held
-    assert compute_reward(a, d, "Incremental", held_penalty=0.5, held=np.array([0, 0, 1])) == -0.5
+    grip = tower[1] + (0.0, 0.0, 0.01)
+    two = np.concatenate([tower[:2].ravel(), (1.15, 0.9, TABLE_Z), grip])  # blocks 0, 1 placed, 2 away
+    done = np.concatenate([tower.ravel(), grip])  # every block placed
+    # (held, p) -> reward with blocks 0 and 1 placed and block 2 away: block 1 held at its goal
+    # on block 0 counts p; block 0 (goal on the table) and block 2 (already misplaced) count no more
+    for held, extra in {(0, 0, 0): 0.0, (1, 0, 0): 0.0, (0, 1, 0): 1.0, (0, 0, 1): 0.0, (0, 1, 1): 1.0}.items():
+        for p in (1.0, 0.5, 0.25):
+            reward = compute_reward(two, d, "Incremental", gripper_away=False, held_penalty=p, held=np.array(held))
+            assert reward == -1.0 - p * extra, (held, p)
+        assert compute_reward(two, d, "Incremental", gripper_away=False, held=np.array(held)) == -1.0  # option off
+        # finished: holding costs nothing, and success never depends on the fingers
+        assert compute_reward(done, d, "Incremental", gripper_away=False, held_penalty=1.0, held=np.array(held)) == 0
+        assert is_success(done, d) and not is_success(two, d)
+    # with the +1 of gripper_away: a finished tower pays it whenever the gripper is away
     far = np.concatenate([tower.ravel(), (1.3, 0.95, 0.8)])
-    assert compute_reward(far, d, "Incremental", held_penalty=1.0, held=np.zeros(3)) == 1.0
-    # a held block away from its goal counts once, as misplaced; with supported_only both rules apply
-    moved = a.copy()
-    moved[3:6] += (0.2, 0.0, 0.0)  # block 1 away: block 2 above a gap
+    assert compute_reward(far, d, "Incremental", held_penalty=1.0, held=np.array([0, 0, 1])) == 1.0
+    assert compute_reward(two, d, "Incremental", held_penalty=0.5, held=np.array([0, 1, 0])) == -1.5
+    # with supported_only: block 2 held at its goal above a missing block 1 is misplaced once
+    gap = np.concatenate([tower[0], (1.15, 0.9, TABLE_Z), tower[2], grip])
     kwargs = dict(gripper_away=False, held_penalty=0.5)
-    assert compute_reward(moved, d, "Incremental", held=np.array([0, 1, 0]), **kwargs) == -1.0
-    assert compute_reward(moved, d, "Incremental", held=np.array([0, 0, 1]), **kwargs) == -1.5
-    assert compute_reward(moved, d, "Incremental", supported_only=True, held=np.array([0, 0, 1]), **kwargs) == -2.0
+    assert compute_reward(gap, d, "Incremental", held=np.array([0, 0, 1]), **kwargs) == -1.5
+    assert compute_reward(gap, d, "Incremental", supported_only=True, held=np.array([0, 0, 1]), **kwargs) == -2.0
     # goals side by side on the table: holding never costs
-    row = np.array([[1.3, 0.7, TABLE_Z], [1.36, 0.7, TABLE_Z]])
+    row = np.array([[1.3, 0.7, TABLE_Z], [1.36, 0.7, TABLE_Z], [1.5, 0.7, TABLE_Z]])
     a_row, d_row = goals(row)
-    assert compute_reward(a_row, d_row, "Incremental", held_penalty=1.0, held=np.ones(2)) == 1.0  # gripper away
+    a_row[6] += 0.2  # block 2 away
+    assert compute_reward(a_row, d_row, "Incremental", held_penalty=1.0, held=np.ones(3)) == -1.0
     # batched: one held row per sample
-    held = np.array(list(cases))
-    batch = compute_reward(np.stack([a] * len(cases)), np.stack([d] * len(cases)), "Incremental", held=held, **kwargs)
-    np.testing.assert_array_equal(batch, [0.5 * v for v in cases.values()])
+    held = np.array([[0, 0, 0], [0, 1, 0], [0, 1, 0]])
+    batch = compute_reward(np.stack([two, two, done]), np.stack([d] * 3), "Incremental", held=held, **kwargs)
+    np.testing.assert_array_equal(batch, [-1.0, -1.5, 0.0])
     with pytest.raises(ValueError, match="held_penalty needs held"):
-        compute_reward(a, d, "Incremental", held_penalty=1.0)
+        compute_reward(two, d, "Incremental", held_penalty=1.0)
     with pytest.raises(ValueError, match=r"held must have one entry per block slot, shape \(3,\); got shape \(2,\)"):
-        compute_reward(a, d, "Incremental", held_penalty=1.0, held=np.zeros(2))
+        compute_reward(two, d, "Incremental", held_penalty=1.0, held=np.zeros(2))
 
 
 def test_held_penalty_env_reads_held_from_each_info_and_names_the_fix_without_it():
     env = FetchBlockConstructionEnv(
-        n_blocks=2, reward_type="Incremental", stack_only=True, gripper_away=False, held_penalty=1.0, max_blocks=3
+        n_blocks=3, reward_type="Incremental", stack_only=True, gripper_away=False, held_penalty=1.0
     )
     assert env.reward_reads_info
     tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05]])
-    a = np.concatenate([tower.ravel(), np.zeros(3), tower[1]])
-    d = np.concatenate([tower.ravel(), np.zeros(6)])
+    a = np.concatenate([tower.ravel(), (1.15, 0.9, TABLE_Z), tower[1]])
+    d = np.concatenate([tower.ravel(), tower[1] + (0.0, 0.0, 0.05), np.zeros(3)])
     infos = np.array([{"held": np.array([0.0, 1.0, 0.0])}, {"held": np.zeros(3)}, {"held": np.array([1.0, 0, 0])}])
-    np.testing.assert_array_equal(env.compute_reward(np.stack([a] * 3), np.stack([d] * 3), infos), [-1.0, 0.0, 0.0])
-    assert env.compute_reward(a, d, infos[0]) == -1.0
+    np.testing.assert_array_equal(env.compute_reward(np.stack([a] * 3), np.stack([d] * 3), infos), [-2.0, -1.0, -1.0])
+    assert env.compute_reward(a, d, infos[0]) == -2.0
     with pytest.raises(ValueError, match=r"info\['held'\].*copy_info_dict=True"):
         env.compute_reward(np.stack([a] * 2), np.stack([d] * 2), [{}, {}])
     assert not FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental").reward_reads_info
