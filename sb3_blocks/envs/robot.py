@@ -144,9 +144,14 @@ class FetchBlocksBaseEnv(gym.Env):
         self._block_site = np.array([m.site(f"object{i}").id for i in range(n)])
         self._block_body = np.array([m.body(f"object{i}").id for i in range(n)])
         self._block_geom = np.array([m.geom(f"object{i}").id for i in range(n)])
-        # The geoms of each finger (right, left): a block touched by both is held.
-        finger_bodies = [m.body(f"robot0:{side}_gripper_finger_link").id for side in ("r", "l")]
-        self._finger_geoms = [np.flatnonzero(m.geom_bodyid == body) for body in finger_bodies]
+        # A bit per finger (right 1, left 2) for each finger geom, and the slot of each block
+        # geom: a block whose contacts set both bits is held.
+        self._finger_bit = {
+            int(geom): bit
+            for bit, side in ((1, "r"), (2, "l"))
+            for geom in np.flatnonzero(m.geom_bodyid == m.body(f"robot0:{side}_gripper_finger_link").id)
+        }
+        self._block_slot = {int(geom): i for i, geom in enumerate(self._block_geom)}
         self._target_site = np.array([m.site(f"target{i}").id for i in range(n)])
         self._geom_rgba = m.geom_rgba[self._block_geom].copy()
         self._site_rgba = m.site_rgba[self._target_site].copy()
@@ -364,15 +369,15 @@ class FetchBlocksBaseEnv(gym.Env):
         """Which block slots the gripper holds, ``(n_slots,)`` float (1.0 or 0.0): an active
         block is held when MuJoCo reports a contact of its geom with both fingers (one finger
         alone pushes; it does not hold).  Padded slots are 0."""
-        d = self.data
-        contacts = d.contact[: d.ncon]
-        first, second = np.asarray(contacts.geom1), np.asarray(contacts.geom2)
-        blocks = self._block_geom[: self.n_active]
+        touched = [0] * self.n_active  # finger bits per active block
+        for first, second in self.data.contact.geom.tolist():  # one row per active contact
+            bit, slot = self._finger_bit.get(first), self._block_slot.get(second)
+            if bit is None:
+                bit, slot = self._finger_bit.get(second), self._block_slot.get(first)
+            if bit is not None and slot is not None and slot < self.n_active:
+                touched[slot] |= bit
         held = np.zeros(self.n_slots)
-        held[: self.n_active] = 1.0
-        for finger in self._finger_geoms:  # the geoms each finger touches
-            touched = np.r_[second[np.isin(first, finger)], first[np.isin(second, finger)]]
-            held[: self.n_active] *= np.isin(blocks, touched)
+        held[: self.n_active] = [bits == 3 for bits in touched]
         return held
 
     def physics_state(self) -> Tuple[np.ndarray, np.ndarray]:
