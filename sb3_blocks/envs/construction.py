@@ -53,7 +53,8 @@ def held_from_info(info: Any, batch_ndim: int) -> np.ndarray:
         held = np.stack([np.asarray(item["held"], dtype=np.float64) for item in infos])
     except (KeyError, TypeError) as error:
         raise ValueError(
-            "held_penalty computes rewards from each transition's info['held']; got infos without it: "
+            "held_penalty and release_bonus compute rewards from each transition's info['held']; got infos "
+            "without it: "
             "give HerReplayBuffer copy_info_dict=True (replay_buffer_kwargs)"
         ) from error
     return held[0] if batch_ndim == 0 else held
@@ -99,7 +100,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     empty base pays nothing).  With ``held_penalty = p > 0``, ``Incremental`` counts a block at
     its goal as ``p`` of a misplaced block while the gripper holds it (both fingers touch it)
     if its goal rests on another block's goal and another block is still misplaced: a tower
-    level pays in full once let go of (a finished construction always does).
+    level pays in full once let go of (a finished construction always does).  With
+    ``release_bonus = b > 0`` such a level, let go of, pays ``b`` more than a placed block.
     Success never depends on these options.  ``Block1Only``: -1 while block 0 is misplaced, else 0.
     ``Dense``: ``-sum_i d_i``.  :meth:`compute_reward` takes batches ``(B, 3M + 3)``.
 
@@ -164,6 +166,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         above 0 its
         :meth:`compute_reward` reads ``info["held"]``, so a HerReplayBuffer needs
         ``copy_info_dict=True`` (:attr:`reward_reads_info`)
+    :param release_bonus: in [0, 1): ``Incremental`` pays this much more than a placed block
+        for a block at its goal on another block's goal, while another block is misplaced,
+        when the gripper does not hold it (0, the original); ``b (N - 2) < 1`` with
+        ``supported_only`` (``b (N - 1) < 1`` without) so that a finished construction pays
+        most; reads ``info["held"]`` as ``held_penalty`` does
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
@@ -176,7 +183,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
       with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
-      (issue 13, twenty-third session) change no reward, start or seed at their defaults.
+      (issue 13, twenty-third session) and ``release_bonus`` (twenty-fourth) change no
+      reward, start or seed at their defaults.
     """
 
     def __init__(
@@ -202,6 +210,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         help_next_block: bool = False,
         p_start_holding_top: float = 0.0,
         held_penalty: float = 0.0,
+        release_bonus: float = 0.0,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -226,6 +235,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             help_next_block,
             p_start_holding_top,
             held_penalty,
+            release_bonus,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -257,6 +267,20 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             )
         if held_penalty > 0 and reward_type != "Incremental":
             raise ValueError(f"held_penalty changes the Incremental reward only; reward_type is {reward_type!r}")
+        if isinstance(release_bonus, bool) or not isinstance(release_bonus, (int, float)) or not 0 <= release_bonus < 1:
+            raise ValueError(
+                f"release_bonus must be a number in [0, 1) (a share of a placed block), got {release_bonus!r}"
+            )
+        if release_bonus > 0:
+            if reward_type != "Incremental":
+                raise ValueError(f"release_bonus changes the Incremental reward only; reward_type is {reward_type!r}")
+            levels = max(high - (2 if supported_only else 1), 0)
+            if release_bonus * levels >= 1:
+                raise ValueError(
+                    f"release_bonus {release_bonus} times the {levels} tower levels an unfinished construction of "
+                    f"{high} blocks can have placed must be < 1, so that a finished one pays most; "
+                    f"use release_bonus < {1 / levels:.3g}"
+                )
         if not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
         self.n_blocks_range = (low, high)
@@ -276,6 +300,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.supported_only = bool(supported_only)
         self.help_next_block = bool(help_next_block)
         self.held_penalty = float(held_penalty)
+        self.release_bonus = float(release_bonus)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -356,15 +381,16 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
 
     @property
     def reward_reads_info(self) -> bool:
-        """Whether :meth:`compute_reward` reads ``info`` (``held_penalty > 0``: ``info["held"]``);
-        a HerReplayBuffer must then store every transition's info (``copy_info_dict=True``)."""
-        return self.held_penalty > 0
+        """Whether :meth:`compute_reward` reads ``info`` (``held_penalty > 0`` or
+        ``release_bonus > 0``: ``info["held"]``); a HerReplayBuffer must then store every
+        transition's info (``copy_info_dict=True``)."""
+        return self.held_penalty > 0 or self.release_bonus > 0
 
     def _reward_and_success(
         self, achieved_goal: np.ndarray, desired_goal: np.ndarray, held: Optional[np.ndarray] = None
     ) -> Tuple[Any, Any]:
         """The one reward hook: rewards and successes of goals ``(..., 3M + 3)`` (``held``:
-        ``(..., M)``, read when ``held_penalty > 0``).  Step, :meth:`compute_reward` and
+        ``(..., M)``, read when :attr:`reward_reads_info`).  Step, :meth:`compute_reward` and
         :meth:`_is_success` all go through it."""
         return rewards.reward_and_success(
             achieved_goal,
@@ -375,6 +401,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.supported_only,
             self.held_penalty,
             held,
+            self.release_bonus,
         )
 
     def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> Any:
@@ -384,7 +411,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
         """Rewards for goals of shape ``(3M + 3,)`` or batches ``(B, 3M + 3)``.
 
-        ``info`` is read only when ``held_penalty > 0``: one step's info dict, or one per row of
+        ``info`` is read only when :attr:`reward_reads_info`: one step's info dict, or one per row of
         the batch (what SB3's HerReplayBuffer passes with ``copy_info_dict=True``), each with
         the ``"held"`` entry that :meth:`step` puts there."""
         held = held_from_info(info, np.ndim(achieved_goal) - 1) if self.reward_reads_info else None

@@ -39,6 +39,14 @@ gripper is more than ``2 eps`` from every real block goal:
   is placed nothing held costs, since the policies that reach it never let the last block go
   (P2V3GC: a penalty there too, at ``p = 1``, lowered every finished tower to what two
   released levels pay and collapsed the run).
+* With ``release_bonus = b > 0`` ``Incremental`` pays ``b`` more than a placed block for such
+  a block (at its goal, on another block's goal, while some other block is away from its
+  goal) when the gripper does *not* hold it: letting go of a tower level is paid for, and
+  the states the policies reach (holding it) keep their value, where ``held_penalty``
+  lowers them.  A finished
+  construction stays the maximum as long as ``b`` times the number of such levels an
+  unfinished construction can have is below 1 (the env checks ``b (N - 2) < 1`` with
+  ``supported_only``, ``b (N - 1) < 1`` without).  The two options add up.
   Holding is a property of the state, not of the goal, so hindsight relabelling keeps it
   (HerReplayBuffer must store each transition's info: ``copy_info_dict=True``).
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.
@@ -91,29 +99,19 @@ def unsupported(desired: np.ndarray, misplaced: np.ndarray, real: np.ndarray) ->
     return np.any(beneath(desired, real) & misplaced[..., None, :], axis=-1)
 
 
-def held_on_block(desired: np.ndarray, held: np.ndarray, real: np.ndarray) -> np.ndarray:
-    """Blocks ``(..., M)`` that the gripper holds and whose goal rests on another block's goal.
-
-    :param desired: block goals ``(..., M, 3)``
-    :param held: ``(..., M)``, nonzero where the gripper holds the block
-    :param real: ``(..., M)``, False for padded slots
-    """
-    if held.shape != real.shape:
-        raise ValueError(f"held must have one entry per block slot, shape {real.shape}; got shape {held.shape}")
-    return (held != 0) & np.any(beneath(desired, real), axis=-1)
-
-
-def _evaluate(
+def reward_and_success(
     achieved_goal: np.ndarray,
     desired_goal: np.ndarray,
     reward_type: str,
-    distance_threshold: float,
+    distance_threshold: float = DISTANCE_THRESHOLD,
     gripper_away: bool = True,
     supported_only: bool = False,
     held_penalty: float = 0.0,
     held: Optional[np.ndarray] = None,
+    release_bonus: float = 0.0,
 ) -> Tuple[np.ndarray, np.ndarray]:
-    """Rewards and successes, computed from one pass over the distances."""
+    """:func:`compute_reward` and :func:`is_success` together, from one pass over the
+    distances (the arguments of :func:`compute_reward`)."""
     achieved, gripper = split_goal(achieved_goal)
     desired, _ = split_goal(desired_goal)
     if achieved.shape != desired.shape:
@@ -134,12 +132,22 @@ def _evaluate(
     if supported_only and reward_type == "Incremental":
         misplaced = misplaced | unsupported(desired, misplaced, real)
     count = np.sum(misplaced, axis=-1).astype(np.float64)
-    if held_penalty > 0 and reward_type == "Incremental":
+    if (held_penalty > 0 or release_bonus > 0) and reward_type == "Incremental":
         if held is None:
-            raise ValueError("held_penalty needs held (which blocks the gripper holds, one entry per block slot)")
-        held_placed = held_on_block(desired, np.asarray(held, dtype=np.float64), real) & ~misplaced
-        held_placed &= ~success[..., None]  # a finished construction pays in full, held or not
-        count = count + held_penalty * np.sum(held_placed, axis=-1)
+            raise ValueError(
+                "held_penalty and release_bonus need held (which blocks the gripper holds, one entry per block slot)"
+            )
+        held = np.asarray(held, dtype=np.float64)
+        if held.shape != real.shape:
+            raise ValueError(f"held must have one entry per block slot, shape {real.shape}; got shape {held.shape}")
+        # tower levels at their goals while the construction is unfinished (a finished one pays in full)
+        levels = np.any(beneath(desired, real), axis=-1) & ~misplaced & ~success[..., None]
+        gripped = held != 0
+        count = (
+            count
+            + held_penalty * np.sum(levels & gripped, axis=-1)
+            - release_bonus * np.sum(levels & ~gripped, axis=-1)
+        )
     if not gripper_away:
         if reward_type == "Sparse":
             return np.where(success, 0.0, -1.0), success
@@ -156,7 +164,7 @@ def is_success(
     achieved_goal: np.ndarray, desired_goal: np.ndarray, distance_threshold: float = DISTANCE_THRESHOLD
 ) -> np.ndarray:
     """Whether every real block is within ``distance_threshold`` of its goal (gripper ignored)."""
-    return _evaluate(achieved_goal, desired_goal, "Dense", distance_threshold)[1]
+    return reward_and_success(achieved_goal, desired_goal, "Dense", distance_threshold)[1]
 
 
 def compute_reward(
@@ -168,6 +176,7 @@ def compute_reward(
     supported_only: bool = False,
     held_penalty: float = 0.0,
     held: Optional[np.ndarray] = None,
+    release_bonus: float = 0.0,
 ) -> np.ndarray:
     """The reward of each sample, shape = the leading axes of the goals (``()`` for one goal).
 
@@ -182,24 +191,18 @@ def compute_reward(
         on another block's goal and another block is misplaced, as this much of a misplaced
         block (see the module docstring)
     :param held: ``(..., M)``, nonzero where the gripper holds the block (needed when
-        ``held_penalty > 0``)
+        ``held_penalty > 0`` or ``release_bonus > 0``)
+    :param release_bonus: ``Incremental`` pays this much more for such a block when the
+        gripper does not hold it (see the module docstring)
     """
-    return _evaluate(
-        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, held_penalty, held
+    return reward_and_success(
+        achieved_goal,
+        desired_goal,
+        reward_type,
+        distance_threshold,
+        gripper_away,
+        supported_only,
+        held_penalty,
+        held,
+        release_bonus,
     )[0]
-
-
-def reward_and_success(
-    achieved_goal: np.ndarray,
-    desired_goal: np.ndarray,
-    reward_type: str,
-    distance_threshold: float = DISTANCE_THRESHOLD,
-    gripper_away: bool = True,
-    supported_only: bool = False,
-    held_penalty: float = 0.0,
-    held: Optional[np.ndarray] = None,
-) -> Tuple[np.ndarray, np.ndarray]:
-    """:func:`compute_reward` and :func:`is_success` together, for one step (same arguments)."""
-    return _evaluate(
-        achieved_goal, desired_goal, reward_type, distance_threshold, gripper_away, supported_only, held_penalty, held
-    )

@@ -608,7 +608,7 @@ def _check_learning_starts(resolved: Dict[str, Any], algo_class: Type[BaseAlgori
 
 def stages_reading_info(curriculum: Curriculum) -> List[int]:
     """The stages whose training env computes rewards from each transition's info
-    (``reward_reads_info``, e.g. ``held_penalty``): a HER buffer must store infos for them."""
+    (``reward_reads_info``, e.g. ``held_penalty``, ``release_bonus``): a HER buffer must store infos for them."""
     reading = []
     for index, stage in enumerate(curriculum.stages):
         env = build_env(stage.env, **stage.env_kwargs)
@@ -634,7 +634,7 @@ def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Op
     kwargs = dict(resolved.get("replay_buffer_kwargs") or {})
     if kwargs.get("copy_info_dict", True) is False:
         raise ConfigError(
-            f"stage {reading[0]} computes rewards from each transition's info (held_penalty), "
+            f"stage {reading[0]} computes rewards from each transition's info (held_penalty or release_bonus), "
             "but replay_buffer_kwargs sets copy_info_dict: false; remove it or set it true"
         )
     if kwargs.get("copy_info_dict"):

@@ -273,7 +273,7 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> int:
     if isinstance(buffer, HerReplayBuffer) and infos_needed and not buffer.copy_info_dict:
         raise ConfigError(
             f"replay buffer {path} stores no infos (copy_info_dict False), but this run's reward reads them "
-            "(held_penalty): start without --replay-buffer"
+            "(held_penalty or release_bonus): start without --replay-buffer"
         )
     model.replay_buffer = buffer
     if isinstance(buffer, HerReplayBuffer):

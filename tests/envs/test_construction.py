@@ -119,6 +119,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         help_next_block=True,
         p_start_holding_top=0.5,
         held_penalty=0.5,
+        release_bonus=0.25,
     )
     names = [
         "n_blocks_range",
@@ -137,6 +138,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "help_next_block",
         "p_start_holding_top",
         "held_penalty",
+        "release_bonus",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

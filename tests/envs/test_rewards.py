@@ -169,10 +169,78 @@ def test_held_penalty_counts_a_held_level_of_an_unfinished_tower_as_part_misplac
     held = np.array([[0, 0, 0], [0, 1, 0], [0, 1, 0]])
     batch = compute_reward(np.stack([two, two, done]), np.stack([d] * 3), "Incremental", held=held, **kwargs)
     np.testing.assert_array_equal(batch, [-1.0, -1.5, 0.0])
-    with pytest.raises(ValueError, match="held_penalty needs held"):
+    with pytest.raises(ValueError, match="held_penalty and release_bonus need held"):
         compute_reward(two, d, "Incremental", held_penalty=1.0)
     with pytest.raises(ValueError, match=r"held must have one entry per block slot, shape \(3,\); got shape \(2,\)"):
         compute_reward(two, d, "Incremental", held_penalty=1.0, held=np.zeros(2))
+
+
+def test_release_bonus_pays_a_released_level_of_an_unfinished_tower_more_than_a_held_one():
+    tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05], [1.3, 0.7, TABLE_Z + 0.1]])
+    d = np.concatenate([tower.ravel(), np.zeros(3)])
+    grip = tower[1] + (0.0, 0.0, 0.01)
+    two = np.concatenate([tower[:2].ravel(), (1.15, 0.9, TABLE_Z), grip])  # blocks 0, 1 placed, 2 away
+    done = np.concatenate([tower.ravel(), grip])
+    kwargs = dict(gripper_away=False, supported_only=True)
+    # (held) -> reward with blocks 0 and 1 placed, block 2 away, bonus b: block 1 let go of
+    # pays b more; block 0 (goal on the table) and block 2 (misplaced) never get it
+    for b in (0.5, 0.25):
+        for held, reward in {(0, 0, 0): -1.0 + b, (1, 0, 0): -1.0 + b, (0, 1, 0): -1.0, (0, 0, 1): -1.0 + b}.items():
+            assert compute_reward(two, d, "Incremental", release_bonus=b, held=np.array(held), **kwargs) == reward
+            # finished: 0 held or not, above every unfinished reward
+            assert compute_reward(done, d, "Incremental", release_bonus=b, held=np.array(held), **kwargs) == 0.0
+        # with held_penalty too: the two add up
+        both = dict(release_bonus=b, held_penalty=0.5, **kwargs)
+        assert compute_reward(two, d, "Incremental", held=np.array([0, 1, 0]), **both) == -1.5
+        assert compute_reward(two, d, "Incremental", held=np.zeros(3), **both) == -1.0 + b
+    # block 0 alone placed: no level on a block is placed, so no bonus
+    one = np.concatenate([tower[0], (1.15, 0.9, TABLE_Z), (1.2, 0.6, TABLE_Z), grip])
+    assert compute_reward(one, d, "Incremental", release_bonus=0.5, held=np.zeros(3), **kwargs) == -2.0
+    # with supported_only, block 2 resting at its goal above a missing block 1 gets no bonus
+    gap = np.concatenate([tower[0], (1.15, 0.9, TABLE_Z), tower[2], grip])
+    assert compute_reward(gap, d, "Incremental", release_bonus=0.5, held=np.zeros(3), **kwargs) == -2.0
+    assert compute_reward(gap, d, "Incremental", release_bonus=0.5, held=np.zeros(3), gripper_away=False) == -0.5
+    # batched, and the +1 of gripper_away still only for a finished tower with the gripper away
+    far = np.concatenate([tower.ravel(), (1.3, 0.95, 0.8)])
+    held = np.array([[0, 0, 0], [0, 1, 0], [0, 0, 0]])
+    batch = compute_reward(
+        np.stack([two, two, far]), np.stack([d] * 3), "Incremental", release_bonus=0.5, held=held, supported_only=True
+    )
+    np.testing.assert_array_equal(batch, [-0.5, -1.0, 1.0])
+    with pytest.raises(ValueError, match="held_penalty and release_bonus need held"):
+        compute_reward(two, d, "Incremental", release_bonus=0.5)
+
+
+def test_release_bonus_env_checks_that_a_finished_construction_pays_most():
+    env = FetchBlockConstructionEnv(
+        n_blocks=3,
+        reward_type="Incremental",
+        stack_only=True,
+        gripper_away=False,
+        supported_only=True,
+        release_bonus=0.5,
+    )
+    assert env.reward_reads_info
+    tower = np.array([[1.3, 0.7, TABLE_Z], [1.3, 0.7, TABLE_Z + 0.05]])
+    a = np.concatenate([tower.ravel(), (1.15, 0.9, TABLE_Z), tower[1]])
+    d = np.concatenate([tower.ravel(), tower[1] + (0.0, 0.0, 0.05), np.zeros(3)])
+    infos = [{"held": np.array([0.0, 1.0, 0.0])}, {"held": np.zeros(3)}]
+    np.testing.assert_array_equal(env.compute_reward(np.stack([a] * 2), np.stack([d] * 2), infos), [-1.0, -0.5])
+    with pytest.raises(ValueError, match=r"info\['held'\].*copy_info_dict=True"):
+        env.compute_reward(a, d, {})
+    # 4 blocks with supported_only: two levels can be placed while the top is not, so b < 0.5
+    FetchBlockConstructionEnv(n_blocks=4, reward_type="Incremental", supported_only=True, release_bonus=0.45)
+    with pytest.raises(ValueError, match=r"release_bonus 0.5 times the 2 tower levels .* use release_bonus < 0.5"):
+        FetchBlockConstructionEnv(n_blocks=4, reward_type="Incremental", supported_only=True, release_bonus=0.5)
+    # without supported_only a level can count above a misplaced base: one more level
+    with pytest.raises(ValueError, match=r"release_bonus 0.5 times the 2 tower levels .* 3 blocks"):
+        FetchBlockConstructionEnv(n_blocks=3, reward_type="Incremental", release_bonus=0.5)
+    with pytest.raises(ValueError, match="release_bonus changes the Incremental reward only; reward_type is 'Sparse'"):
+        FetchBlockConstructionEnv(n_blocks=2, reward_type="Sparse", release_bonus=0.5)
+    for bad in (1.0, -0.1, True, "half"):
+        with pytest.raises(ValueError, match=r"release_bonus must be a number in \[0, 1\)"):
+            FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", release_bonus=bad)
+    assert not FetchBlockConstructionEnv(n_blocks=2, reward_type="Incremental", release_bonus=0.0).reward_reads_info
 
 
 def test_held_penalty_env_reads_held_from_each_info_and_names_the_fix_without_it():
@@ -247,7 +315,12 @@ def test_step_reward_equals_compute_reward_on_its_goals():
     assert rewards <= {-2.0, -1.0, 0.0, 1.0}
 
 
-def test_held_comes_from_both_fingers_touching_and_held_penalty_pays_once_let_go():
+@pytest.mark.parametrize(
+    "option, held_extra, released_extra",
+    [({"held_penalty": 1.0}, -1.0, 0.0), ({"release_bonus": 0.5}, 0.0, 0.5)],
+    ids=["held_penalty", "release_bonus"],
+)
+def test_held_comes_from_both_fingers_touching_and_a_released_level_pays_more(option, held_extra, released_extra):
     env = FetchBlockConstructionEnv(
         n_blocks=3,
         reward_type="Incremental",
@@ -256,7 +329,7 @@ def test_held_comes_from_both_fingers_touching_and_held_penalty_pays_once_let_go
         p_start_holding_top=1.0,
         gripper_away=False,
         supported_only=True,
-        held_penalty=1.0,
+        **option,
     )
     seen = set()
     for seed in range(4):
@@ -266,14 +339,15 @@ def test_held_comes_from_both_fingers_touching_and_held_penalty_pays_once_let_go
         expected[top] = 1.0
         np.testing.assert_array_equal(info["held"], expected)  # the block beneath is touched by neither finger
         seen.add(len(placed))
-        obs, reward, *_, info = env.step(np.zeros(4))  # still holding: a held level on a block does not count
+        obs, reward, *_, info = env.step(np.zeros(4))  # still holding
         np.testing.assert_array_equal(info["held"], expected)
         on_block = len(placed) >= 2  # the held top rests on block 0 (else it is block 0, on the table)
-        assert reward == -(3 - len(placed)) - float(on_block)
+        assert reward == -(3 - len(placed)) + held_extra * on_block
         assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
-        for _ in range(8):  # open the fingers: the block stays at its goal and now counts
+        for _ in range(8):  # open the fingers: the block stays at its goal and is no longer held
             obs, reward, *_, info = env.step(np.array([0.0, 0.0, 0.0, 1.0]))
         np.testing.assert_array_equal(info["held"], np.zeros(3))
-        assert reward == -(3 - len(placed))
+        assert reward == -(3 - len(placed)) + released_extra * on_block
+        assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         assert np.linalg.norm(obs["achieved_goal"][3 * top : 3 * top + 3] - env.goal[top]) < env.distance_threshold
     assert seen == {1, 2}

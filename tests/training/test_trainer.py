@@ -765,7 +765,7 @@ def test_a_reward_that_reads_infos_refuses_a_buffer_that_drops_them(tmp_path, ca
     args = ["-f", str(tmp_path / "logs"), "-conf", str(conf), "--verbose", "0", "--env", ENV2, *RELEASED]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "stage 0 computes rewards from each transition's info (held_penalty)" in err
+    assert "stage 0 computes rewards from each transition's info (held_penalty or release_bonus)" in err
     assert "copy_info_dict: false; remove it or set it true" in err
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("config.yml"))
     assert main(cli_args(tmp_path, "--env", ENV2, "-n", "200", "--eval-freq", "1000")) == 0
