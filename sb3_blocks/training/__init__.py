@@ -1,5 +1,7 @@
-"""Training: configuration, curriculum, checkpoints, the run loop (``python -m sb3_blocks.train``)."""
+"""Training: configuration, curriculum, checkpoints and their averages, the run loop
+(``python -m sb3_blocks.train``)."""
 
+from sb3_blocks.training.averaging import average_models, last_checkpoints, save_average
 from sb3_blocks.training.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
 from sb3_blocks.training.config import ConfigError
 from sb3_blocks.training.curriculum import Curriculum, CurriculumCallback, Stage
@@ -16,8 +18,11 @@ __all__ = [
     "Stage",
     "TrainArgs",
     "Trainer",
+    "average_models",
+    "last_checkpoints",
     "latest_checkpoint",
     "make_trainer",
+    "save_average",
     "save_checkpoint",
     "train",
     "transfer_state",
