@@ -1,8 +1,9 @@
 """Where each block ends up, and where the gripper goes, on fresh episodes of a model.
 
-Success alone does not say which step of a tower fails.  This runs a model (deterministic)
-on ``--episodes`` fresh episodes of an env (reset seeds ``--seed``, ``--seed + 1``, ...) and
-prints the share of episodes in which
+Success alone does not say which step of a tower fails.  This runs a model (deterministic;
+``--stochastic`` samples its actions, torch seeded with ``--seed``) on ``--episodes`` fresh
+episodes of an env (reset seeds ``--seed``, ``--seed + 1``, ...) and prints the share of
+episodes in which
 
 * ``start0``: block 0 starts within 5 cm of its goal (the standard start's random layout),
 * ``ever0`` / ``end0``: block 0 is at its goal at some step / at the last step,
@@ -65,10 +66,17 @@ def pool_on_node(pool: torch.nn.Module, node: int) -> None:
 
 
 def placement(
-    model_path: str, env_id: str, episodes: int, seed: int, env_kwargs: Dict, pool_node: Optional[int] = None
+    model_path: str,
+    env_id: str,
+    episodes: int,
+    seed: int,
+    env_kwargs: Dict,
+    pool_node: Optional[int] = None,
+    deterministic: bool = True,
 ) -> Dict[str, float]:
     """The shares and distances of the module docstring, over ``episodes`` episodes
-    (``pool_node``: see ``--actor-pool-node``)."""
+    (``pool_node``: see ``--actor-pool-node``; ``deterministic`` False samples actions)."""
+    torch.manual_seed(seed)
     env = gym.make(env_id, **env_kwargs)
     policy = policy_for(load_model(model_path), env.observation_space)
     if pool_node is not None:
@@ -84,7 +92,7 @@ def placement(
         ever0, lift0, closest, first = 0.0, 0.0, np.inf, -1
         done = False
         while not done:
-            action, _ = policy.predict(obs, deterministic=True)
+            action, _ = policy.predict(obs, deterministic=deterministic)
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             blocks, gripper = split_goal(obs["achieved_goal"])
@@ -118,11 +126,14 @@ def main(argv: Optional[List[str]] = None) -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode")
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
+    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     parser.add_argument("--actor-pool-node", type=int, default=None, metavar="K", help="diagnostic, see above")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
-    result = placement(args.model, args.env, args.episodes, args.seed, env_kwargs, args.actor_pool_node)
+    result = placement(
+        args.model, args.env, args.episodes, args.seed, env_kwargs, args.actor_pool_node, not args.stochastic
+    )
     print("  ".join(f"{key}={value:.2f}" for key, value in result.items()))
 
 
