@@ -17,6 +17,11 @@ from sb3_blocks.envs.robot import FetchBlocksBaseEnv
 NEAR_XY = 0.02
 #: ``p_start_near_block``: largest height of the gripper above the block's centre (metres).
 NEAR_HEIGHT = 0.10
+#: ``p_start_above_tower``: largest x and y offset of the gripper from the top placed block (metres).
+ABOVE_XY = 0.05
+#: ``p_start_above_tower``: range of the gripper's height above the top placed block's centre
+#: (metres): where 3-block policies hover after placing block 0 (BENCHMARKS.md, twenty-fourth session).
+ABOVE_HEIGHT = (0.10, 0.25)
 
 
 def _probability(name: str, value: float) -> float:
@@ -123,7 +128,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     the table or on a block already at its goal; any free block when none can).
     ``p_start_holding_top`` (with this probability, when some blocks start at their goals, the
     fingers start closed on the highest of them where it rests, in place of the two starts
-    above: the state just after a block is placed, before letting go of it).
+    above: the state just after a block is placed, before letting go of it);
+    ``p_start_above_tower`` (with this probability, when some blocks start at their goals and
+    no other gripper start was drawn, the gripper starts open 10-25 cm above the highest of
+    them: the state after letting go, before fetching the next block).
 
     **Episode End**
 
@@ -158,6 +166,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         next (False, the default: any free block)
     :param supported_only: ``Incremental`` counts a block as placed only when every block
         whose goal lies beneath its goal is placed (False, the original, counts each block alone)
+    :param p_start_above_tower: probability that, when some blocks start at their goals and no
+        other gripper start was drawn, the gripper starts open 10-25 cm above the highest
+        placed block (within 5 cm in x and y): the states after a release, from which the
+        next block is to be fetched
     :param p_start_holding_top: probability that, when some blocks start at their goals, the
         gripper starts holding the highest of them at its goal (``block_in_gripper``)
     :param held_penalty: in [0, 1]: ``Incremental`` counts a held block at its goal, when that
@@ -183,8 +195,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       (``p_start_*``, ``help_next_block``, ``gripper_away``, ``supported_only``) default to the original behaviour.
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
       with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
-      (issue 13, twenty-third session) and ``release_bonus`` (twenty-fourth) change no
-      reward, start or seed at their defaults.
+      (issue 13, twenty-third session), ``release_bonus`` and ``p_start_above_tower``
+      (twenty-fourth) change no reward, start or seed at their defaults.
     """
 
     def __init__(
@@ -211,6 +223,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         p_start_holding_top: float = 0.0,
         held_penalty: float = 0.0,
         release_bonus: float = 0.0,
+        p_start_above_tower: float = 0.0,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -236,6 +249,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             p_start_holding_top,
             held_penalty,
             release_bonus,
+            p_start_above_tower,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -295,6 +309,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_in_gripper = _probability("p_start_in_gripper", p_start_in_gripper)
         self.p_start_near_block = _probability("p_start_near_block", p_start_near_block)
         self.p_start_holding_top = _probability("p_start_holding_top", p_start_holding_top)
+        self.p_start_above_tower = _probability("p_start_above_tower", p_start_above_tower)
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
@@ -369,6 +384,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             offset = np.r_[rng.uniform(-NEAR_XY, NEAR_XY, 2), rng.uniform(0.0, NEAR_HEIGHT)]
             self.move_gripper(positions[free.index(block)] + offset)
             self.block_near_gripper = block
+        elif self.blocks_at_goal and self.p_start_above_tower > 0 and rng.uniform() < self.p_start_above_tower:
+            top = max(self.blocks_at_goal, key=lambda i: (self.goal[i, 2], i))
+            offset = np.r_[rng.uniform(-ABOVE_XY, ABOVE_XY, 2), rng.uniform(*ABOVE_HEIGHT)]
+            self.move_gripper(self.goal[top] + offset)
         self.block_in_gripper = in_gripper
 
     def _helped_blocks(self, free: List[int]) -> List[int]:

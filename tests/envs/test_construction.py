@@ -120,6 +120,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         p_start_holding_top=0.5,
         held_penalty=0.5,
         release_bonus=0.25,
+        p_start_above_tower=0.5,
     )
     names = [
         "n_blocks_range",
@@ -139,6 +140,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "p_start_holding_top",
         "held_penalty",
         "release_bonus",
+        "p_start_above_tower",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

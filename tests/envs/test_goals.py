@@ -275,3 +275,39 @@ def test_help_next_block_helps_with_the_block_the_tower_needs_next():
         np.testing.assert_array_equal(plain.reset(seed=seed)[0]["observation"], off.reset(seed=seed)[0]["observation"])
     with pytest.raises(ValueError, match="help_next_block must be True or False"):
         FetchBlockConstructionEnv(n_blocks=2, help_next_block="yes")
+
+
+def test_start_above_tower_puts_the_open_gripper_over_the_highest_placed_block():
+    env = FetchBlockConstructionEnv(
+        n_blocks=3, stack_only=True, reward_type="Incremental", p_start_at_goal=1.0, p_start_above_tower=1.0
+    )
+    heights, counts = [], set()
+    for seed in range(12):
+        obs, info = env.reset(seed=seed)
+        assert env.blocks_at_goal and env.block_in_gripper is None and env.block_near_gripper is None
+        top = max(env.blocks_at_goal, key=lambda i: env.goal[i, 2])
+        grip = obs["observation"][:3]
+        assert np.abs(grip[:2] - env.goal[top, :2]).max() <= 0.05 + 2e-3
+        heights.append(grip[2] - env.goal[top, 2])
+        np.testing.assert_allclose(obs["observation"][3:5], 0.05, atol=2e-3)  # fingers open
+        np.testing.assert_array_equal(info["held"], np.zeros(3))
+        for i in env.blocks_at_goal:  # the move there leaves the placed blocks where they are
+            assert np.linalg.norm(obs["observation"][10 + 15 * i : 13 + 15 * i] - env.goal[i]) < 0.01, (seed, i)
+        counts.add(len(env.blocks_at_goal))
+    assert min(heights) >= 0.10 - 2e-3 and max(heights) <= 0.25 + 2e-3 and max(heights) - min(heights) > 0.07
+    assert counts == {1, 2}
+    # nothing placed: the usual start; holding the top block takes precedence; off, resets are the usual ones
+    none_placed = FetchBlockConstructionEnv(n_blocks=3, p_start_above_tower=1.0)
+    plain = FetchBlockConstructionEnv(n_blocks=3)
+    np.testing.assert_array_equal(none_placed.reset(seed=0)[0]["observation"], plain.reset(seed=0)[0]["observation"])
+    both = FetchBlockConstructionEnv(n_blocks=3, p_start_at_goal=1.0, p_start_holding_top=1.0, p_start_above_tower=1.0)
+    both.reset(seed=0)
+    assert both.block_in_gripper is not None
+    partial = FetchBlockConstructionEnv(n_blocks=3, p_start_at_goal=0.5)
+    off = FetchBlockConstructionEnv(n_blocks=3, p_start_at_goal=0.5, p_start_above_tower=0.0)
+    for seed in range(5):
+        np.testing.assert_array_equal(
+            partial.reset(seed=seed)[0]["observation"], off.reset(seed=seed)[0]["observation"]
+        )
+    with pytest.raises(ValueError, match="p_start_above_tower"):
+        FetchBlockConstructionEnv(n_blocks=3, p_start_above_tower=1.5)
