@@ -275,19 +275,20 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             max_blocks = high  # a drawn number of blocks always needs padding
         if simple_case and low < 2:
             raise ValueError("simple_case needs n_blocks >= 2 (one block starts at its goal)")
-        if isinstance(held_penalty, bool) or not isinstance(held_penalty, (int, float)) or not 0 <= held_penalty <= 1:
-            raise ValueError(
-                f"held_penalty must be a number in [0, 1] (a share of a misplaced block), got {held_penalty!r}"
-            )
-        if held_penalty > 0 and reward_type != "Incremental":
-            raise ValueError(f"held_penalty changes the Incremental reward only; reward_type is {reward_type!r}")
-        if isinstance(release_bonus, bool) or not isinstance(release_bonus, (int, float)) or not 0 <= release_bonus < 1:
-            raise ValueError(
-                f"release_bonus must be a number in [0, 1) (a share of a placed block), got {release_bonus!r}"
-            )
+        for name, share, high_ok, unit in (
+            ("held_penalty", held_penalty, True, "misplaced"),
+            ("release_bonus", release_bonus, False, "placed"),
+        ):
+            if (
+                isinstance(share, bool)
+                or not isinstance(share, (int, float))
+                or not (0 <= share <= 1 if high_ok else 0 <= share < 1)
+            ):
+                bounds = "[0, 1]" if high_ok else "[0, 1)"
+                raise ValueError(f"{name} must be a number in {bounds} (a share of a {unit} block), got {share!r}")
+            if share > 0 and reward_type != "Incremental":
+                raise ValueError(f"{name} changes the Incremental reward only; reward_type is {reward_type!r}")
         if release_bonus > 0:
-            if reward_type != "Incremental":
-                raise ValueError(f"release_bonus changes the Incremental reward only; reward_type is {reward_type!r}")
             levels = max(high - (2 if supported_only else 1), 0)
             if release_bonus * levels >= 1:
                 raise ValueError(
@@ -375,7 +376,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.set_block_poses(positions, free)
         self.block_near_gripper = None
         if holding_top:
-            in_gripper = max(self.blocks_at_goal, key=lambda i: (self.goal[i, 2], i))
+            in_gripper = self._top_placed()
             self.grasp_block_in_place(in_gripper)
         elif in_gripper is not None:
             self.grasp_block(in_gripper)
@@ -385,10 +386,13 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.move_gripper(positions[free.index(block)] + offset)
             self.block_near_gripper = block
         elif self.blocks_at_goal and self.p_start_above_tower > 0 and rng.uniform() < self.p_start_above_tower:
-            top = max(self.blocks_at_goal, key=lambda i: (self.goal[i, 2], i))
             offset = np.r_[rng.uniform(-ABOVE_XY, ABOVE_XY, 2), rng.uniform(*ABOVE_HEIGHT)]
-            self.move_gripper(self.goal[top] + offset)
+            self.move_gripper(self.goal[self._top_placed()] + offset)
         self.block_in_gripper = in_gripper
+
+    def _top_placed(self) -> int:
+        """The highest of the blocks that start at their goals (the last index on a tie)."""
+        return max(self.blocks_at_goal, key=lambda i: (self.goal[i, 2], i))
 
     def _helped_blocks(self, free: List[int]) -> List[int]:
         """The free blocks an in-gripper or near-block start may take: all of them, or with

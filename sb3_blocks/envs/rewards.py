@@ -43,10 +43,10 @@ gripper is more than ``2 eps`` from every real block goal:
   a block (at its goal, on another block's goal, while some other block is away from its
   goal) when the gripper does *not* hold it: letting go of a tower level is paid for, and
   the states the policies reach (holding it) keep their value, where ``held_penalty``
-  lowers them.  A finished
-  construction stays the maximum as long as ``b`` times the number of such levels an
-  unfinished construction can have is below 1 (the env checks ``b (N - 2) < 1`` with
-  ``supported_only``, ``b (N - 1) < 1`` without).  The two options add up.
+  lowers them.  A finished construction stays the maximum as long as ``b`` times the
+  number of such levels an unfinished construction can have is below 1 (the env checks
+  ``b (N - 2) < 1`` with ``supported_only``, ``b (N - 1) < 1`` without).  The two options
+  add up.
   Holding is a property of the state, not of the goal, so hindsight relabelling keeps it
   (HerReplayBuffer must store each transition's info: ``copy_info_dict=True``).
 * ``Block1Only``: ``-1`` if ``d_0 > eps`` else ``0``.

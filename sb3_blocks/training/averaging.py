@@ -21,6 +21,7 @@ starts a run from the averaged weights).
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import List, Sequence, Union
 
@@ -28,7 +29,7 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_blocks.evaluation.suite import EvaluationError, load_model
-from sb3_blocks.training.checkpoint import MODEL_FILE, CheckpointError, list_checkpoints, read_manifest
+from sb3_blocks.training.checkpoint import MODEL_FILE, complete_checkpoints
 
 PathLike = Union[str, Path]
 
@@ -42,16 +43,10 @@ def last_checkpoints(run_dir: PathLike, count: int) -> List[Path]:
     """
     if count < 1:
         raise EvaluationError(f"the number of checkpoints to average must be >= 1, got {count}")
-    complete = []
-    for path in list_checkpoints(Path(run_dir)):
-        try:
-            read_manifest(path)
-        except CheckpointError:  # incomplete or damaged: not a model to average
-            continue
-        complete.append(path / MODEL_FILE)
+    complete = [path / MODEL_FILE for path in itertools.islice(complete_checkpoints(Path(run_dir)), count)]
     if len(complete) < count:
         raise EvaluationError(f"{run_dir} has {len(complete)} complete checkpoint(s), fewer than the {count} asked for")
-    return complete[-count:]
+    return complete[::-1]
 
 
 def average_models(paths: Sequence[PathLike], device: str = "cpu") -> BaseAlgorithm:

@@ -31,7 +31,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, Iterator, List, Optional
 
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
@@ -179,15 +179,20 @@ def read_manifest(path: Path, verify: bool = True) -> Dict[str, Any]:
     return manifest
 
 
-def latest_checkpoint(run_dir: Path) -> Optional[Path]:
-    """The newest checkpoint whose files match its manifest, or ``None``."""
+def complete_checkpoints(run_dir: Path) -> Iterator[Path]:
+    """The checkpoints whose files match their manifests, newest first (each is verified
+    only when the iteration reaches it)."""
     for path in reversed(list_checkpoints(run_dir)):
         try:
             read_manifest(path)
         except CheckpointError:
             continue
-        return path
-    return None
+        yield path
+
+
+def latest_checkpoint(run_dir: Path) -> Optional[Path]:
+    """The newest checkpoint whose files match its manifest, or ``None``."""
+    return next(complete_checkpoints(run_dir), None)
 
 
 def read_state(path: Path) -> Dict[str, Any]:
