@@ -16,6 +16,10 @@ episodes in which
 * ``held_end``: both fingers touch a block at the last step (``info["held"]``),
 * ``failed_held``: the episode fails with a block still held at the last step (a block
   kept in the gripper instead of the next one fetched),
+* ``stuck0``: over the last ``50 (N - 1)`` steps (the time budget of the blocks after block 0),
+  block 0 is at its goal and no other block is, at every step,
+* ``hover``: ``stuck0``, and the gripper stays more than 10 cm from every other block over
+  those steps (block 0 placed, then the gripper kept clear of the blocks still to place),
 * ``success``: every block is at its goal at the last step,
 
 the mean number of blocks at their own goals at the last step (``placed``), and the mean
@@ -48,6 +52,7 @@ from sb3_blocks.evaluation.suite import load_model, policy_for
 from sb3_blocks.training.config import parse_overrides
 
 LIFTED = 0.025  # metres above the resting height
+AWAY = 0.10  # metres from the gripper to a block, for ``hover``
 
 
 def pool_on_node(pool: torch.nn.Module, node: int) -> None:
@@ -90,6 +95,8 @@ def placement(
         rest = env.unwrapped.height_offset
         start0 = float(np.linalg.norm(blocks[0] - goals[0]) < DISTANCE_THRESHOLD)
         ever0, lift0, closest, first = 0.0, 0.0, np.inf, -1
+        alone0: List[bool] = []  # per step: block 0 alone at its goal
+        away: List[bool] = []  # per step: the gripper more than AWAY from every other block
         done = False
         while not done:
             action, _ = policy.predict(obs, deterministic=deterministic)
@@ -103,6 +110,11 @@ def placement(
             if first < 0 and lifted.size:
                 first = int(lifted[np.argmax(blocks[lifted, 2])])
             closest = min(closest, float(np.linalg.norm(gripper - blocks[0])))
+            alone0.append(bool(at_goal[0] and not at_goal[1:].any()))
+            away.append(bool(n < 2 or np.linalg.norm(blocks[1:n] - gripper, axis=-1).min() > AWAY))
+        window = 50 * (n - 1)
+        stuck0 = float(n > 1 and len(alone0) >= window and all(alone0[-window:]))
+        hover = float(stuck0 and all(away[-window:]))
         end1 = float(at_goal[1]) if n > 1 else 0.0
         final = float(np.linalg.norm(gripper - blocks[0]))
         # block i within half the threshold of goal j: the goals of a tower are one threshold apart
@@ -112,10 +124,10 @@ def placement(
         success = float(info["is_success"])
         rows.append(
             [start0, ever0, float(at_goal[0]), end1, lift0, float(first == 0), swapped, float(at_goal.sum())]
-            + [closest, final, held, held * (1.0 - success), success]
+            + [closest, final, held, held * (1.0 - success), stuck0, hover, success]
         )
     names = ["start0", "ever0", "end0", "end1", "lift0", "first0", "swapped", "placed"]
-    names += ["closest_gripper_to_block0", "final_gripper_to_block0", "held_end", "failed_held"]
+    names += ["closest_gripper_to_block0", "final_gripper_to_block0", "held_end", "failed_held", "stuck0", "hover"]
     return dict(zip(names + ["success"], np.mean(rows, axis=0).tolist()))
 
 

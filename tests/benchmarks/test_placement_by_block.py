@@ -1,0 +1,52 @@
+"""benchmarks/placement_by_block.py counts the hover after block 0 (``stuck0``, ``hover``)."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sb3_blocks  # noqa: F401  (registers the envs)
+from sb3_blocks.envs.rewards import split_goal
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "placement_by_block.py"
+SIMPLE2 = (
+    "FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase_Simple-v1"
+)
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("placement_by_block", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class StandStill:
+    """A policy that never moves: block 0 stays at its goal, the gripper where it starts."""
+
+    def predict(self, obs, deterministic=True):
+        return np.zeros(4, dtype=np.float32), None
+
+
+class GoAboveBlock1:
+    """A policy that moves the open gripper to 5 cm above block 1 and stays there."""
+
+    def predict(self, obs, deterministic=True):
+        blocks, gripper = split_goal(obs["achieved_goal"])
+        target = blocks[1] + np.array([0.0, 0.0, 0.05])
+        return np.append(np.clip(10 * (target - gripper), -1, 1), 1.0).astype(np.float32), None
+
+
+@pytest.mark.parametrize("policy, hover", [(StandStill(), 1.0), (GoAboveBlock1(), 0.0)])
+def test_block_0_alone_at_its_goal_is_stuck_and_a_gripper_clear_of_block_1_hovers(monkeypatch, policy, hover):
+    """Block 0 starts at its goal (the Simple case) and block 1 never reaches its own: every
+    episode is ``stuck0``; it hovers when the gripper stays where it starts (15 cm or more from
+    block 1), not when it waits 5 cm above block 1."""
+    script = load_script()
+    monkeypatch.setattr(script, "load_model", lambda path: None)
+    monkeypatch.setattr(script, "policy_for", lambda model, space: policy)
+    result = script.placement("unused.zip", SIMPLE2, 3, 30, {})
+    assert result["stuck0"] == 1.0, f"block 0 stays at its goal alone, got stuck0={result['stuck0']}"
+    assert result["hover"] == hover, f"expected hover={hover}, got {result['hover']}"
+    assert result["success"] == 0.0, f"block 1 never reaches its goal, got success={result['success']}"
