@@ -47,6 +47,7 @@ import numpy as np
 import torch
 
 import sb3_blocks  # noqa: F401  (registers the envs)
+from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.rewards import DISTANCE_THRESHOLD, split_goal
 from sb3_blocks.evaluation.suite import load_model, policy_for
 from sb3_blocks.training.config import parse_overrides
@@ -112,7 +113,7 @@ def placement(
             closest = min(closest, float(np.linalg.norm(gripper - blocks[0])))
             alone0.append(bool(at_goal[0] and not at_goal[1:].any()))
             away.append(bool(n < 2 or np.linalg.norm(blocks[1:n] - gripper, axis=-1).min() > AWAY))
-        window = 50 * (n - 1)
+        window = STEPS_PER_BLOCK * (n - 1)
         stuck0 = float(n > 1 and len(alone0) >= window and all(alone0[-window:]))
         hover = float(stuck0 and all(away[-window:]))
         end1 = float(at_goal[1]) if n > 1 else 0.0

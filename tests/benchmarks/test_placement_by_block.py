@@ -1,25 +1,15 @@
 """benchmarks/placement_by_block.py counts the hover after block 0 (``stuck0``, ``hover``)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 import sb3_blocks  # noqa: F401  (registers the envs)
 from sb3_blocks.envs.rewards import split_goal
+from tests.benchmarks.helpers import load_script
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "placement_by_block.py"
 SIMPLE2 = (
     "FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase_Simple-v1"
 )
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("placement_by_block", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 class StandStill:
@@ -43,7 +33,7 @@ def test_block_0_alone_at_its_goal_is_stuck_and_a_gripper_clear_of_block_1_hover
     """Block 0 starts at its goal (the Simple case) and block 1 never reaches its own: every
     episode is ``stuck0``; it hovers when the gripper stays where it starts (15 cm or more from
     block 1), not when it waits 5 cm above block 1."""
-    script = load_script()
+    script = load_script("placement_by_block")
     monkeypatch.setattr(script, "load_model", lambda path: None)
     monkeypatch.setattr(script, "policy_for", lambda model, space: policy)
     result = script.placement("unused.zip", SIMPLE2, 3, 30, {})

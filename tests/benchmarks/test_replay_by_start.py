@@ -1,8 +1,6 @@
 """benchmarks/replay_by_start.py reads the newest episodes, also from a buffer that wrapped."""
 
-import importlib.util
 import pickle
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -10,16 +8,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.her import HerReplayBuffer
 
 import sb3_blocks  # noqa: F401  (registers the envs)
+from tests.benchmarks.helpers import load_script
 from tests.training.helpers import ENV1
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "replay_by_start.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("replay_by_start", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_the_newest_episodes_of_a_wrapped_buffer_are_read(tmp_path):
@@ -51,7 +41,7 @@ def test_the_newest_episodes_of_a_wrapped_buffer_are_read(tmp_path):
     path = tmp_path / "replay_buffer.pkl"
     with open(path, "wb") as file:
         pickle.dump(buffer, file)
-    script = load_script()
+    script = load_script("replay_by_start")
     total, classes = script.classify(str(path), 0.4)
     assert total == 2 and {kind for _, kind in classes} == {"in_gripper"}, classes
     total, classes = script.classify(str(path), 1.0)
