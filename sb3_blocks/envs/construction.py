@@ -15,8 +15,11 @@ from sb3_blocks.envs.robot import FetchBlocksBaseEnv
 
 #: ``p_start_near_block``: largest x and y offset of the gripper from the block (metres).
 NEAR_XY = 0.02
-#: ``p_start_near_block``: largest height of the gripper above the block's centre (metres).
+#: ``p_start_near_block``: default largest height of the gripper above the block's centre
+#: (metres; ``near_block_height`` sets it per env).
 NEAR_HEIGHT = 0.10
+#: ``near_block_height``: the highest it may be set (metres): the arm still reaches it.
+MAX_NEAR_HEIGHT = 0.30
 #: ``p_start_above_tower``: largest x and y offset of the gripper from the top placed block (metres).
 ABOVE_XY = 0.05
 #: ``p_start_above_tower``: range of the gripper's height above the top placed block's centre
@@ -123,7 +126,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     built bottom-up: a partial stack); ``p_start_in_gripper`` (with this probability one
     block starts between the fingers); ``p_start_near_block`` (with this probability the
     gripper starts open just above a block on the table, within 2 cm of it in x and y and
-    0 to 10 cm above its centre: the states before a grasp, met early).  Those two starts
+    0 to ``near_block_height`` (10 cm) above its centre: the states before a grasp, met early).  Those two starts
     take any free block, or with ``help_next_block`` one that can be placed next (its goal on
     the table or on a block already at its goal; any free block when none can).
     ``p_start_holding_top`` (with this probability, when some blocks start at their goals, the
@@ -157,8 +160,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param p_start_at_goal: probability that some blocks start at their goals
     :param p_start_in_gripper: probability that a block starts in the gripper
     :param p_start_near_block: probability that the gripper starts open above a block on the
-        table (offsets uniform in +-2 cm in x and y, 0..10 cm in height; when no block
-        starts in the gripper)
+        table (offsets uniform in +-2 cm in x and y, 0..``near_block_height`` in height; when
+        no block starts in the gripper)
     :param distance_threshold: ``eps``, metres
     :param gripper_away: ``Sparse`` and ``Incremental`` pay +1 when every block is placed and
         the gripper is away (True, the original); False: 0 once every block is placed
@@ -186,6 +189,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
+    :param near_block_height: ``p_start_near_block``'s largest height of the gripper above
+        the block's centre, metres, in ``(0, 0.3]`` (default 0.10, just above it; 0.25 reaches
+        where 3-block policies hover over a table block without descending)
 
     **Version History**
 
@@ -196,7 +202,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
       with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
       (issue 13, twenty-third session), ``release_bonus`` and ``p_start_above_tower``
-      (twenty-fourth) change no reward, start or seed at their defaults.
+      (twenty-fourth) and ``near_block_height`` (twenty-sixth) change no reward, start or seed
+      at their defaults.
     """
 
     def __init__(
@@ -224,6 +231,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         held_penalty: float = 0.0,
         release_bonus: float = 0.0,
         p_start_above_tower: float = 0.0,
+        near_block_height: float = NEAR_HEIGHT,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -250,6 +258,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             held_penalty,
             release_bonus,
             p_start_above_tower,
+            near_block_height,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -296,6 +305,14 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
                     f"{high} blocks can have placed must be < 1, so that a finished one pays most; "
                     f"use release_bonus < {1 / levels:.3g}"
                 )
+        if (
+            isinstance(near_block_height, bool)
+            or not isinstance(near_block_height, (int, float))
+            or not 0 < near_block_height <= MAX_NEAR_HEIGHT
+        ):
+            raise ValueError(
+                f"near_block_height must be a height in metres in (0, {MAX_NEAR_HEIGHT}], got {near_block_height!r}"
+            )
         if not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
         self.n_blocks_range = (low, high)
@@ -317,6 +334,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.help_next_block = bool(help_next_block)
         self.held_penalty = float(held_penalty)
         self.release_bonus = float(release_bonus)
+        self.near_block_height = float(near_block_height)
         size = self.render_size
         super().__init__(
             n_scene_blocks=high,
@@ -382,7 +400,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             self.grasp_block(in_gripper)
         elif helped and self.p_start_near_block > 0 and rng.uniform() < self.p_start_near_block:
             block = helped[int(rng.integers(len(helped)))]
-            offset = np.r_[rng.uniform(-NEAR_XY, NEAR_XY, 2), rng.uniform(0.0, NEAR_HEIGHT)]
+            offset = np.r_[rng.uniform(-NEAR_XY, NEAR_XY, 2), rng.uniform(0.0, self.near_block_height)]
             self.move_gripper(positions[free.index(block)] + offset)
             self.block_near_gripper = block
         elif self.blocks_at_goal and self.p_start_above_tower > 0 and rng.uniform() < self.p_start_above_tower:

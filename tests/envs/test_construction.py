@@ -121,6 +121,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         held_penalty=0.5,
         release_bonus=0.25,
         p_start_above_tower=0.5,
+        near_block_height=0.25,
     )
     names = [
         "n_blocks_range",
@@ -141,6 +142,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "held_penalty",
         "release_bonus",
         "p_start_above_tower",
+        "near_block_height",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:
@@ -244,6 +246,9 @@ def test_inactive_blocks_take_no_part():
         (dict(p_start_at_goal=1.5), r"p_start_at_goal must be a probability in \[0, 1\]"),
         (dict(p_start_near_block=-0.1), r"p_start_near_block must be a probability in \[0, 1\]"),
         (dict(p_start_holding_top=2), r"p_start_holding_top must be a probability in \[0, 1\]"),
+        (dict(near_block_height=0.0), r"near_block_height must be a height in metres in \(0, 0\.3\], got 0\.0"),
+        (dict(near_block_height=0.5), r"near_block_height must be a height in metres in \(0, 0\.3\], got 0\.5"),
+        (dict(near_block_height="high"), r"near_block_height must be a height in metres"),
         (dict(render_mode="video"), "unknown render_mode 'video'"),
         (dict(stack_only="yes"), "stack_only must be True or False"),
     ],

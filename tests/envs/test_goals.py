@@ -207,6 +207,32 @@ def test_start_near_block_puts_the_open_gripper_just_above_a_block():
         assert off.block_near_gripper is None
 
 
+def test_near_block_height_raises_the_near_block_start_and_nothing_else():
+    high = FetchBlockConstructionEnv(n_blocks=3, p_start_near_block=1.0, near_block_height=0.25)
+    low = FetchBlockConstructionEnv(n_blocks=3, p_start_near_block=1.0)
+    heights = []
+    for seed in range(12):
+        a, _ = high.reset(seed=seed)
+        b, _ = low.reset(seed=seed)
+        near = high.block_near_gripper
+        assert near == low.block_near_gripper, "the height draws no extra random number"
+        block = slice(10 + 15 * near, 13 + 15 * near)
+        np.testing.assert_allclose(a["observation"][block], b["observation"][block], atol=1e-6)  # same blocks
+        np.testing.assert_allclose(a["observation"][:2], b["observation"][:2], atol=5e-3)  # same x, y
+        heights.append(a["observation"][2] - a["observation"][block][2])
+        # Same uniform draw, scaled: 2.5 times as high above the block as at the default 10 cm.
+        np.testing.assert_allclose(heights[-1], 2.5 * (b["observation"][2] - b["observation"][block][2]), atol=5e-3)
+    assert min(heights) >= -5e-3 and max(heights) <= 0.25 + 5e-3
+    assert max(heights) > 0.15, f"no start above the default 10 cm: {max(heights):.3f}"
+    # Off, the height changes nothing.
+    plain = FetchBlockConstructionEnv(n_blocks=3)
+    moved = FetchBlockConstructionEnv(n_blocks=3, near_block_height=0.25)
+    for seed in range(3):
+        np.testing.assert_array_equal(
+            plain.reset(seed=seed)[0]["observation"], moved.reset(seed=seed)[0]["observation"]
+        )
+
+
 def test_start_holding_top_closes_the_fingers_on_the_highest_placed_block_where_it_rests():
     env = FetchBlockConstructionEnv(
         n_blocks=3, stack_only=True, reward_type="Incremental", p_start_at_goal=1.0, p_start_holding_top=1.0
