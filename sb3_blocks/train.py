@@ -124,6 +124,15 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--save-video", action="store_true", help="write an mp4 per finished stage to RUN_DIR/videos")
     p.add_argument(
+        "--ema-horizon",
+        type=float,
+        default=None,
+        metavar="STEPS",
+        help="evaluate an exponential moving average of the policy's weights over ~STEPS env steps "
+        "(restarted at each stage) instead of the weights themselves; stage models, best_model.zip "
+        "and ema_model.zip hold it (default: the curriculum's ema_horizon, else off)",
+    )
+    p.add_argument(
         "--verbose", type=int, default=1, help="0 quiet, 1 progress and status lines (default), 2 also SB3's output"
     )
     p.add_argument(

@@ -6,6 +6,8 @@ A checkpoint is a folder ``<run>/checkpoints/step_<num_timesteps>/`` holding
   ``log_ent_coef`` and its optimizer, num_timesteps, schedules);
 * ``replay_buffer.pkl``: the replay buffer (HER episodes included), when the model has one;
 * ``state.json``: the run's own state (curriculum stage, stage history, budget);
+* ``ema_model.zip``: with the curriculum's ``ema_horizon``, the model with the policy's
+  moving average in place of its weights (:mod:`sb3_blocks.training.ema`);
 * ``manifest.json``: num_timesteps, stage, env id, versions, and the size and SHA-256 of
   every file above.  It is written last.
 
@@ -31,13 +33,14 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional
 
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 MODEL_FILE = "model.zip"
 BUFFER_FILE = "replay_buffer.pkl"
 STATE_FILE = "state.json"
+EMA_FILE = "ema_model.zip"
 MANIFEST_FILE = "manifest.json"
 PREFIX = "step_"
 
@@ -97,7 +100,12 @@ def versions() -> Dict[str, str]:
 
 
 def save_checkpoint(
-    run_dir: Path, model: OffPolicyAlgorithm, state: Dict[str, Any], keep: int = 2, with_buffer: bool = True
+    run_dir: Path,
+    model: OffPolicyAlgorithm,
+    state: Dict[str, Any],
+    keep: int = 2,
+    with_buffer: bool = True,
+    extra: Optional[Mapping[str, Callable[[Path], None]]] = None,
 ) -> Path:
     """Write a complete checkpoint of ``model`` and ``state`` and keep the newest ``keep``.
 
@@ -106,6 +114,8 @@ def save_checkpoint(
     :param state: JSON-serialisable run state (must contain ``stage`` and ``env_id``)
     :param keep: how many checkpoints to keep (>= 1)
     :param with_buffer: also save the replay buffer
+    :param extra: more files, by name: each function writes its file at the path it is given
+        (e.g. :data:`EMA_FILE`); they are hashed in the manifest as the others are
     :return: the checkpoint folder
     """
     root = Path(run_dir) / "checkpoints"
@@ -118,6 +128,9 @@ def save_checkpoint(
     if with_buffer and getattr(model, "replay_buffer", None) is not None:
         model.save_replay_buffer(tmp / BUFFER_FILE)
         files.append(BUFFER_FILE)
+    for name, write in (extra or {}).items():
+        write(tmp / name)
+        files.append(name)
     with open(tmp / STATE_FILE, "w") as file:
         json.dump(state, file, indent=2, sort_keys=True)
     files.append(STATE_FILE)

@@ -7,6 +7,7 @@ A curriculum file (YAML)::
     eval_episodes: 20         # K episodes per evaluation
     eval_freq: 10000          # env steps between evaluations
     keep_replay_buffer: true  # carry the buffer over (same space, or a padded one with more slots)
+    ema_horizon: 20000        # optional: evaluate an EMA of the weights over ~this many env steps
     env_kwargs: {max_blocks: 4}          # for every stage (padding: one space for all)
     stages:
       - name: 1 block, stack False
@@ -27,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import warnings
+from contextlib import nullcontext
 from typing import Any, Dict, List, Optional
 
 import numpy as np
@@ -36,7 +38,9 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalC
 from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
 
-CURRICULUM_KEYS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "env_kwargs", "stages")
+#: The options of a curriculum (every key of its file but ``env_kwargs`` and ``stages``).
+CURRICULUM_OPTIONS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "ema_horizon")
+CURRICULUM_KEYS = (*CURRICULUM_OPTIONS, "env_kwargs", "stages")
 STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams", "max_steps", "threshold")
 #: Algorithm settings a stage may change for its own steps (``hyperparams``), with the check
 #: each value must pass; the others shape the model and stay the run's.
@@ -128,6 +132,10 @@ class Curriculum:
     :param keep_replay_buffer: keep the buffer across stages whose observation spaces match,
         or whose next space is padded to more block slots (the buffer is widened,
         :mod:`sb3_blocks.training.slots`)
+    :param ema_horizon: env steps ``H`` of an exponential moving average of the policy's
+        weights, restarted at each stage's start, that the evaluations judge in place of the
+        weights themselves (the threshold, ``best_model.zip`` and the stage models are then the
+        average's; training never sees it: :mod:`sb3_blocks.training.ema`); ``None``: off
     """
 
     stages: List[Stage]
@@ -135,6 +143,7 @@ class Curriculum:
     eval_episodes: int = 20
     eval_freq: int = 10_000
     keep_replay_buffer: bool = True
+    ema_horizon: Optional[float] = None
 
     def __post_init__(self) -> None:
         if not self.stages:
@@ -143,6 +152,14 @@ class Curriculum:
             raise ConfigError(f"curriculum threshold must be in (0, 1], got {self.threshold}")
         if self.eval_episodes < 1 or self.eval_freq < 1:
             raise ConfigError("curriculum eval_episodes and eval_freq must be >= 1")
+        horizon = self.ema_horizon
+        if horizon is not None:
+            if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not horizon > 0:
+                raise ConfigError(
+                    "curriculum ema_horizon must be a positive number of env steps (omit it for no EMA), "
+                    f"got {horizon!r}"
+                )
+            self.ema_horizon = float(horizon)
 
     @classmethod
     def single(cls, env: str, env_kwargs: Dict[str, Any], eval_env_kwargs: Dict[str, Any], **kwargs: Any) -> Curriculum:
@@ -200,7 +217,7 @@ class Curriculum:
                     threshold=raw.get("threshold"),
                 )
             )
-        options = {k: data[k] for k in ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer") if k in data}
+        options = {key: data[key] for key in CURRICULUM_OPTIONS if key in data}
         return cls(stages=stages, **options)
 
     def to_dict(self) -> Dict[str, Any]:
@@ -227,11 +244,13 @@ class CurriculumCallback(EvalCallback):
     when the success rate reaches the threshold.  SB3's best-by-return model is not written:
     the trainer keeps the best by (stage, success, return).  Also writes the periodic
     checkpoints, and stops ``learn()`` with :attr:`advance` set when the stage has spent its
-    ``max_steps`` (:attr:`ended_by` says which rule ended it).
+    ``max_steps`` (:attr:`ended_by` says which rule ended it).  With the trainer's ``ema``
+    (the curriculum's ``ema_horizon``) it folds each step's weights into the average and
+    evaluates the average, swapped in for the evaluation and its records.
 
     :param trainer: the object that owns the run (``eval_env``, ``curriculum``, ``n_envs``,
         ``last_eval_step``, ``run_dir``, ``on_evaluation``, ``save_checkpoint``,
-        ``stage_end_step``)
+        ``stage_end_step``, ``ema``)
     :param save_freq: env steps between checkpoints (0: only at stage ends and the end)
     :param callback_after_eval: called after every evaluation; False ends the run
     :param verbose: SB3 verbosity
@@ -312,10 +331,14 @@ class CurriculumCallback(EvalCallback):
             self._last_save = self.num_timesteps
 
     def _on_step(self) -> bool:
+        ema = self.trainer.ema
+        if ema is not None:
+            ema.update(self.model.n_envs)
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
             self.logger.record("curriculum/stage", self.trainer.stage)  # dumped with the evaluation
-            if not super()._on_step():
-                return False
+            with ema.swapped_in() if ema is not None else nullcontext():
+                if not super()._on_step():
+                    return False
         assert self._last_save is not None
         if self.save_freq and self.num_timesteps - self._last_save >= self.save_freq:
             self._last_save = self.num_timesteps

@@ -11,6 +11,9 @@ with a :class:`TrainArgs` too.  A run folder holds::
     best_model.zip        best evaluation so far (highest success rate, then return)
     stages/stage<k>.zip   the model that passed stage k, kept (checkpoints are pruned)
     model.zip             the final model
+    ema_model.zip         with the curriculum's ema_horizon: the final model with the
+                          moving average of its weights (best_model.zip and stages/ then
+                          hold the average too: it is what the evaluations judged)
     videos/               with save_video: one deterministic episode per finished stage
 """
 
@@ -25,13 +28,14 @@ import signal
 import threading
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Tuple, Type
+from typing import Any, Dict, Iterator, List, Optional, Tuple, Type, cast
 
 import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.her import HerReplayBuffer
@@ -55,6 +59,7 @@ from sb3_blocks.training.config import (
     with_network,
 )
 from sb3_blocks.training.curriculum import STAGE_HYPERPARAMS, Curriculum, CurriculumCallback, Stage
+from sb3_blocks.training.ema import PolicyEMA
 from sb3_blocks.training.logs import run_logger
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 from sb3_blocks.training.slots import widen_buffer, widening_problem
@@ -121,6 +126,9 @@ class TrainArgs:
     :param start_stage: index of the curriculum stage the run begins with (the earlier ones
         are recorded as skipped in the stage history)
     :param save_video: write an mp4 of the deterministic policy at each stage end
+    :param ema_horizon: the curriculum's ``ema_horizon`` (env steps of the moving average of
+        the weights that evaluations judge; :mod:`sb3_blocks.training.ema`) for this run, a new
+        or a resumed one; default: the curriculum's
     :param verbose: 0 quiet, 1 progress lines (events and a status line every
         ``progress_interval`` seconds), 2 also SB3's own output
     """
@@ -149,6 +157,7 @@ class TrainArgs:
     replay_buffer: Optional[str] = None
     start_stage: int = 0
     save_video: bool = False
+    ema_horizon: Optional[float] = None
     verbose: int = 1
 
 
@@ -200,6 +209,9 @@ class Trainer:
         self._checkpoint_step: Optional[int] = None
         self.env: Optional[VecEnv] = None
         self.eval_env: Optional[VecEnv] = None
+        #: The moving average of the policy's weights that evaluations judge (the
+        #: curriculum's ``ema_horizon``), else None; made by :meth:`run` or :func:`resume`.
+        self.ema: Optional[PolicyEMA] = None
 
     # ------------------------------------------------------------------ envs
     @property
@@ -271,7 +283,10 @@ class Trainer:
         """Write a checkpoint (unless ``force`` is False and one exists for this step)."""
         if not force and self._checkpoint_step == self.model.num_timesteps:
             return None
-        path = ckpt.save_checkpoint(self.run_dir, self.model, self.state(), keep=self.args.keep_checkpoints)
+        extra = {} if self.ema is None else {ckpt.EMA_FILE: self._save_ema_model}
+        path = ckpt.save_checkpoint(
+            self.run_dir, self.model, self.state(), keep=self.args.keep_checkpoints, extra=extra
+        )
         self._checkpoint_step = self.model.num_timesteps
         self._log(f"checkpoint {path.name}")
         return path
@@ -411,20 +426,41 @@ class Trainer:
                 env.close()
         self._begin_stage()
         self._apply_stage_hyperparams()
+        if self.ema is not None:  # a new task: the average starts again from here
+            self.ema.reset(self.model.policy)
         self.save_checkpoint()
         return True
 
-    def _save_model(self, path: Path) -> None:
-        """Save the model zip at ``path`` atomically (a temporary name beside it, renamed)."""
+    def _save_model(self, path: Path, average: bool = False) -> None:
+        """Save the model zip at ``path`` atomically (a temporary name beside it, renamed);
+        with ``average`` and an :attr:`ema`, with the average in place of the weights."""
         path.parent.mkdir(exist_ok=True)
         tmp = path.with_name(f".{path.stem}.tmp.zip")
-        self.model.save(tmp)
+        if average and self.ema is not None:
+            self._save_ema_model(tmp)
+        else:
+            self.model.save(tmp)
         os.replace(tmp, path)
 
     def _save_stage_model(self) -> None:
-        """Keep the model that passed the current stage as ``stages/stage<k>.zip``: the
-        checkpoints that hold it are pruned as the next stage goes on."""
-        self._save_model(self.run_dir / "stages" / f"stage{self.stage}.zip")
+        """Keep the model that passed the current stage as ``stages/stage<k>.zip`` (with an
+        EMA, the average, which the evaluations judged): the checkpoints that hold it are
+        pruned as the next stage goes on."""
+        self._save_model(self.run_dir / "stages" / f"stage{self.stage}.zip", average=True)
+
+    def _save_ema_model(self, path: Path) -> None:
+        """Save the model with the EMA of its weights in place of them at ``path``."""
+        assert self.ema is not None
+        with self.ema.swapped_in():
+            self.model.save(path)
+
+    def _start_ema(self) -> None:
+        """Make :attr:`ema` from the curriculum's ``ema_horizon`` if the run has none yet (a
+        new run, or a resumed one that had none): it starts at the current weights."""
+        horizon = self.curriculum.ema_horizon
+        if horizon is not None and self.ema is None:
+            self.ema = PolicyEMA(self.model.policy, horizon)
+            self._log(f"evaluating a moving average of the weights over {horizon:g} env steps, from here on")
 
     def _delay_learning(self) -> None:
         """An empty buffer must collect complete episodes before HER can sample from it: the
@@ -479,6 +515,7 @@ class Trainer:
         """Train until the budget is spent or the curriculum is complete."""
         self._begin_stage()
         self._apply_stage_hyperparams()
+        self._start_ema()
         self._log(
             f"training {self.algo_class.__name__} in {self.run_dir}: stage {self.stage} ({self.current.name}), "
             f"step {self.model.num_timesteps} of {self.total_timesteps}, evaluating every "
@@ -493,6 +530,8 @@ class Trainer:
                 self._train_stages(status)
             self.save_checkpoint(force=False)
             self._save_model(self.run_dir / "model.zip")
+            if self.ema is not None:
+                self._save_model(self.run_dir / ckpt.EMA_FILE, average=True)
             if self.args.save_video and not self.interrupted and self.history[self.stage]["completed_at_step"] is None:
                 self.save_video()
         finally:
@@ -645,7 +684,10 @@ def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Op
 
 
 def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
-    """Apply ``--eval-freq`` / ``--eval-episodes`` (a new run's or a resumed one's)."""
+    """Apply ``--eval-freq`` / ``--eval-episodes`` / ``--ema-horizon`` (a new run's or a
+    resumed one's)."""
+    if args.ema_horizon is not None:
+        curriculum.ema_horizon = args.ema_horizon
     if args.eval_freq is not None:
         curriculum.eval_freq = args.eval_freq
     if args.eval_episodes is not None:
@@ -802,6 +844,7 @@ def resume(args: TrainArgs) -> Trainer:
         raise ckpt.CheckpointError(f"no complete checkpoint in {run_dir / 'checkpoints'}")
     state = ckpt.read_state(path)
     _override_evaluation(curriculum, args)
+    Curriculum.__post_init__(curriculum)  # the overrides pass the checks a new run's do
     resolved, _ = _split_run_keys(resolve(config["hyperparams"], algo_class))
     trainer_args = dataclasses.replace(
         args,
@@ -823,6 +866,16 @@ def resume(args: TrainArgs) -> Trainer:
         model.load_replay_buffer(path / ckpt.BUFFER_FILE)
     trainer.model = model
     trainer.env = env
+    if curriculum.ema_horizon is not None and (path / ckpt.EMA_FILE).is_file():
+        trainer.ema = PolicyEMA(model.policy, curriculum.ema_horizon)
+        _, params, _ = load_from_zip_file(path / ckpt.EMA_FILE, device=model.device, load_data=False)
+        try:
+            if params is None or "policy" not in params:
+                raise ValueError(f"{ckpt.EMA_FILE} holds no policy weights")
+            trainer.ema.load_policy_state(cast(Dict[str, Any], params["policy"]))  # SB3 types it as a Tensor
+        except ValueError as error:
+            env.close()
+            raise ckpt.CheckpointError(f"checkpoint {path}: {error}") from error
     trainer.eval_env = trainer.make_eval_env()
     trainer.set_logger(resumed_at=model.num_timesteps)
     trainer._log(f"resumed {run_dir} at step {model.num_timesteps} (stage {trainer.stage}), budget {total}")

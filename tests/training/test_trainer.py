@@ -105,6 +105,7 @@ def test_help_documents_every_flag(capsys):
         "--start-stage",
         "--save-video",
         "--network",
+        "--ema-horizon",
     ):
         assert flag in text, flag
 
