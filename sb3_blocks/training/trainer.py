@@ -128,7 +128,8 @@ class TrainArgs:
     :param save_video: write an mp4 of the deterministic policy at each stage end
     :param ema_horizon: the curriculum's ``ema_horizon`` (env steps of the moving average of
         the weights that evaluations judge; :mod:`sb3_blocks.training.ema`) for this run, a new
-        or a resumed one; default: the curriculum's
+        or a resumed one (later resumes keep it); default: the curriculum's, or on resume the
+        run's last one
     :param verbose: 0 quiet, 1 progress lines (events and a status line every
         ``progress_interval`` seconds), 2 also SB3's own output
     """
@@ -277,6 +278,8 @@ class Trainer:
             "total_timesteps": self.total_timesteps,
             "last_eval_step": self.last_eval_step,
             "best": self.best,
+            # a horizon given on resume (--ema-horizon) is not in config.yml: the next resume reads it here
+            "ema_horizon": None if self.ema is None else self.ema.horizon,
         }
 
     def save_checkpoint(self, force: bool = True) -> Optional[Path]:
@@ -843,6 +846,8 @@ def resume(args: TrainArgs) -> Trainer:
     if path is None:
         raise ckpt.CheckpointError(f"no complete checkpoint in {run_dir / 'checkpoints'}")
     state = ckpt.read_state(path)
+    if state.get("ema_horizon") is not None:
+        curriculum.ema_horizon = state["ema_horizon"]  # the run's last horizon; --ema-horizon overrides it
     _override_evaluation(curriculum, args)
     Curriculum.__post_init__(curriculum)  # the overrides pass the checks a new run's do
     resolved, _ = _split_run_keys(resolve(config["hyperparams"], algo_class))

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import yaml
+
+from sb3_blocks.training.trainer import TrainArgs, Trainer, start
 
 ENV1 = "FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
 ENV2 = "FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
@@ -36,3 +38,23 @@ def write_curriculum(folder: Path, stages: List[Dict[str, Any]], **options: Any)
 
 def cli_args(tmp_path: Path, *extra: str) -> List[str]:
     return ["-f", str(tmp_path / "logs"), "-conf", str(write_conf(tmp_path)), "--verbose", "0", *extra]
+
+
+def start_curriculum(
+    tmp_path: Path, curriculum: Path, n_timesteps: int, conf: Optional[Path] = None, **args: Any
+) -> Trainer:
+    """A new run of ``curriculum`` (not started yet) under ``tmp_path/logs``: the tiny config
+    (or ``conf``), quiet, no periodic checkpoints; ``args`` are more :class:`TrainArgs`."""
+    return start(
+        TrainArgs(
+            **{
+                "curriculum": str(curriculum),
+                "n_timesteps": n_timesteps,
+                "conf_file": str(conf or write_conf(tmp_path)),
+                "log_folder": str(tmp_path / "logs"),
+                "verbose": 0,
+                "save_freq": 0,
+                **args,
+            }
+        )
+    )

@@ -15,7 +15,7 @@ from sb3_blocks.training.config import ConfigError
 from sb3_blocks.training.curriculum import Curriculum
 from sb3_blocks.training.ema import PolicyEMA
 from sb3_blocks.training.trainer import TrainArgs, Trainer, resume, start
-from tests.training.helpers import ENV1, ENV2, write_conf, write_curriculum
+from tests.training.helpers import ENV1, ENV2, start_curriculum, write_conf, write_curriculum
 
 
 class Tiny(nn.Module):
@@ -157,9 +157,12 @@ def test_a_run_evaluates_the_average_saves_it_in_every_checkpoint_and_resumes_it
     for name, tensor in resumed.ema.average.items():
         assert torch.equal(tensor, latest[name]), name
     resumed.close()
-    longer = resume(TrainArgs(resume=str(run), verbose=0, ema_horizon=500))
+    longer = resume(TrainArgs(resume=str(run), verbose=0, ema_horizon=500, n_timesteps=100))
     assert longer.ema.horizon == 500
-    longer.close()
+    longer.run()
+    again = resume(TrainArgs(resume=str(run), verbose=0))  # a later resume keeps the new horizon
+    assert again.model.num_timesteps == 400 and again.ema.horizon == 500
+    again.close()
 
 
 def test_the_average_changes_what_is_evaluated_not_what_is_trained(tmp_path):
@@ -173,6 +176,12 @@ def test_the_average_changes_what_is_evaluated_not_what_is_trained(tmp_path):
     # Without ema_horizon nothing of it is written.
     assert not (plain / ckpt.EMA_FILE).exists()
     assert all(ckpt.EMA_FILE not in ckpt.read_manifest(p)["files"] for p in ckpt.list_checkpoints(plain))
+    # Asked for on resume, the average starts at the checkpoint's weights and is saved from then on.
+    later = resume(TrainArgs(resume=str(plain), verbose=0, ema_horizon=50, n_timesteps=50))
+    assert later.ema is None
+    later.run()
+    assert later.ema is not None and (plain / ckpt.EMA_FILE).is_file()
+    assert ckpt.EMA_FILE in ckpt.read_manifest(ckpt.latest_checkpoint(plain))["files"]
 
 
 def test_a_stage_model_is_the_average_that_passed_and_the_next_stage_starts_a_new_one(tmp_path, monkeypatch):
@@ -183,16 +192,7 @@ def test_a_stage_model_is_the_average_that_passed_and_the_next_stage_starts_a_ne
     curriculum = write_curriculum(
         tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150, env_kwargs={"max_blocks": 2}, ema_horizon=40
     )
-    trainer = start(
-        TrainArgs(
-            curriculum=str(curriculum),
-            n_timesteps=300,
-            conf_file=str(write_conf(tmp_path)),
-            log_folder=str(tmp_path / "logs"),
-            verbose=0,
-            save_freq=0,
-        )
-    )
+    trainer = start_curriculum(tmp_path, curriculum, 300)
     seen = {}
     original = Trainer._advance
 

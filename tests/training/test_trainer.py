@@ -23,7 +23,7 @@ from sb3_blocks.train import main
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.trainer import TrainArgs, Trainer, start
 from tests.envs.helpers import make
-from tests.training.helpers import ENV1, ENV2, cli_args, write_conf, write_curriculum
+from tests.training.helpers import ENV1, ENV2, cli_args, start_curriculum, write_conf, write_curriculum
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -140,17 +140,7 @@ def test_two_stage_curriculum_advances_once_and_carries_the_state(tmp_path, monk
     curriculum = write_curriculum(
         tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150, env_kwargs={"max_blocks": 2}
     )
-    trainer = start(
-        TrainArgs(
-            env=None,
-            curriculum=str(curriculum),
-            n_timesteps=450,
-            conf_file=str(write_conf(tmp_path)),
-            log_folder=str(tmp_path / "logs"),
-            verbose=0,
-            save_freq=0,
-        )
-    )
+    trainer = start_curriculum(tmp_path, curriculum, 450)
     snapshots = {}
     original = Trainer._advance
 
@@ -353,16 +343,7 @@ def run_graph_curriculum(tmp_path, monkeypatch, stages, **options):
     before and after, and the learning_starts it left."""
     curriculum = write_curriculum(tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=150, **options)
     conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=GRAPH_TINY)
-    trainer = start(
-        TrainArgs(
-            curriculum=str(curriculum),
-            n_timesteps=400,
-            conf_file=str(conf),
-            log_folder=str(tmp_path / "logs"),
-            verbose=1,
-            save_freq=0,
-        )
-    )
+    trainer = start_curriculum(tmp_path, curriculum, 400, conf, verbose=1)
     seen = {}
     original = Trainer._advance
 
@@ -474,18 +455,8 @@ def test_trained_agent_starts_a_later_stage_with_its_networks_optimizers_and_alp
     source = SAC.load(agent, env=make(1, reward_type="Incremental"))
     stages = [{"name": "one", "env": ENV1}, {"name": "two", "env": ENV2}]
     curriculum = write_curriculum(tmp_path, stages, threshold=0.9, eval_episodes=2, eval_freq=1000)
-    trainer = start(
-        TrainArgs(
-            curriculum=str(curriculum),
-            n_timesteps=200,
-            conf_file=str(conf),
-            log_folder=str(tmp_path / "logs"),
-            trained_agent=str(agent.with_suffix("")),  # as SB3's load, with or without .zip
-            start_stage=1,
-            verbose=0,
-            save_freq=0,
-        )
-    )
+    # The agent as SB3's load takes it, with or without .zip.
+    trainer = start_curriculum(tmp_path, curriculum, 200, conf, trained_agent=str(agent.with_suffix("")), start_stage=1)
     model = trainer.model
     assert trainer.stage == 1 and model.observation_space["observation"].shape == (40,)
     assert model.num_timesteps == 0 and model.replay_buffer.size() == 0
