@@ -49,6 +49,25 @@ def _block_range(n_blocks: Union[int, Sequence[int]]) -> Tuple[int, int]:
     return low, high
 
 
+def _block_weights(weights: Optional[Sequence[float]], low: int, high: int) -> Optional[np.ndarray]:
+    """``n_blocks_weights`` checked and normalised to probabilities of ``low..high`` blocks."""
+    if weights is None:
+        return None
+    if low == high:
+        raise ValueError(f"n_blocks_weights needs a (min, max) range of blocks; n_blocks is {low}")
+    try:
+        values = np.asarray(weights, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"n_blocks_weights must be a list of numbers, got {weights!r}") from error
+    if values.shape != (high - low + 1,):
+        raise ValueError(
+            f"n_blocks_weights must have {high - low + 1} entries (for {low}..{high} blocks), got {weights!r}"
+        )
+    if not np.all(np.isfinite(values)) or (values < 0).any() or values.sum() <= 0:
+        raise ValueError(f"n_blocks_weights must be non-negative numbers, not all zero, got {weights!r}")
+    return values / values.sum()
+
+
 def held_from_info(info: Any, batch_ndim: int) -> np.ndarray:
     """The ``"held"`` entries of one info dict (``batch_ndim`` 0) or of a sequence of them
     (``batch_ndim`` 1), stacked: ``(M,)`` or ``(B, M)``.
@@ -189,6 +208,10 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param width: frame width (default ``render_size``)
     :param height: frame height (default ``render_size``)
     :param camera_config: free-camera settings for rendering
+    :param n_blocks_weights: with a ``(min, max)`` ``n_blocks``, the relative frequencies of
+        ``min, min + 1, ..., max`` blocks per episode (non-negative, not all zero; normalised),
+        e.g. ``[0.7, 0.3]`` for 2-block episodes in 7 of 10 draws of ``2to3Blocks``; ``None``
+        (default): uniform
     :param near_block_height: ``p_start_near_block``'s largest height of the gripper above
         the block's centre, metres, in ``(0, 0.3]`` (default 0.10, just above it; 0.25 reaches
         where 3-block policies hover over a table block without descending)
@@ -202,8 +225,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
       with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
       (issue 13, twenty-third session), ``release_bonus`` and ``p_start_above_tower``
-      (twenty-fourth) and ``near_block_height`` (twenty-sixth) change no reward, start or seed
-      at their defaults.
+      (twenty-fourth), ``near_block_height`` and ``n_blocks_weights`` (twenty-sixth) change no
+      reward, start or seed at their defaults.
     """
 
     def __init__(
@@ -232,6 +255,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         release_bonus: float = 0.0,
         p_start_above_tower: float = 0.0,
         near_block_height: float = NEAR_HEIGHT,
+        n_blocks_weights: Optional[Sequence[float]] = None,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -259,6 +283,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             release_bonus,
             p_start_above_tower,
             near_block_height,
+            n_blocks_weights,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -313,6 +338,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             raise ValueError(
                 f"near_block_height must be a height in metres in (0, {MAX_NEAR_HEIGHT}], got {near_block_height!r}"
             )
+        self.n_blocks_weights = _block_weights(n_blocks_weights, low, high)
         if not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
         self.n_blocks_range = (low, high)
@@ -362,7 +388,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
 
     def _draw_n_blocks(self) -> int:
         low, high = self.n_blocks_range
-        return low if low == high else int(self.np_random.integers(low, high + 1))
+        if low == high:
+            return low
+        if self.n_blocks_weights is None:
+            return int(self.np_random.integers(low, high + 1))
+        return low + int(self.np_random.choice(high - low + 1, p=self.n_blocks_weights))
 
     def _sample_goal(self, n_blocks: int) -> np.ndarray:
         """Goals ``(n_blocks, 3)`` of the episode (sets :attr:`goal_case`)."""

@@ -209,6 +209,41 @@ def test_diversified_variant_draws_several_n_and_truncates_at_50_n():
     assert all(steps == {50 * n} for n, steps in lengths.items()), lengths
 
 
+def test_n_blocks_weights_sets_how_often_each_number_of_blocks_is_drawn():
+    counts = {2: 0, 3: 0}
+    env = FetchBlockConstructionEnv(n_blocks=(2, 3), n_blocks_weights=[7, 3])
+    np.testing.assert_allclose(env.n_blocks_weights, [0.7, 0.3])
+    for seed in range(200):
+        _, info = env.reset(seed=seed)
+        counts[info["n_blocks"]] += 1
+    assert 120 <= counts[2] <= 160, counts  # 140 expected; +-3 standard deviations
+    only_two = FetchBlockConstructionEnv(n_blocks=(2, 3), n_blocks_weights=[1.0, 0.0])
+    assert {only_two.reset(seed=seed)[1]["n_blocks"] for seed in range(20)} == {2}
+    clone = pickle.loads(pickle.dumps(env))
+    np.testing.assert_array_equal(clone.n_blocks_weights, env.n_blocks_weights)
+    # Uniform by default: the draws are what they were before the option.
+    uniform = FetchBlockConstructionEnv(n_blocks=(2, 3))
+    assert uniform.n_blocks_weights is None
+    draws = [uniform.reset(seed=seed)[1]["n_blocks"] for seed in range(40)]
+    expected = [2 + int(np.random.default_rng(seed).integers(0, 2)) for seed in range(40)]
+    assert draws == expected
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(n_blocks=3, n_blocks_weights=[1.0]), r"needs a \(min, max\) range of blocks; n_blocks is 3"),
+        (dict(n_blocks=(2, 3), n_blocks_weights=[1.0]), r"must have 2 entries \(for 2\.\.3 blocks\), got \[1\.0\]"),
+        (dict(n_blocks=(2, 3), n_blocks_weights=[1.0, -1.0]), "must be non-negative numbers, not all zero"),
+        (dict(n_blocks=(2, 3), n_blocks_weights=[0, 0]), "must be non-negative numbers, not all zero"),
+        (dict(n_blocks=(2, 3), n_blocks_weights="heavy"), "n_blocks_weights must be a list of numbers"),
+    ],
+)
+def test_bad_n_blocks_weights_say_what_to_fix(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        FetchBlockConstructionEnv(**kwargs)
+
+
 def test_inactive_blocks_take_no_part():
     env = make(3, n_blocks_min=1).unwrapped
     for seed in range(20):
