@@ -37,6 +37,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalC
 
 from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
+from sb3_blocks.training.ema import check_horizon
 
 #: The options of a curriculum (every key of its file but ``env_kwargs`` and ``stages``).
 CURRICULUM_OPTIONS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "ema_horizon")
@@ -152,14 +153,11 @@ class Curriculum:
             raise ConfigError(f"curriculum threshold must be in (0, 1], got {self.threshold}")
         if self.eval_episodes < 1 or self.eval_freq < 1:
             raise ConfigError("curriculum eval_episodes and eval_freq must be >= 1")
-        horizon = self.ema_horizon
-        if horizon is not None:
-            if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not horizon > 0:
-                raise ConfigError(
-                    "curriculum ema_horizon must be a positive number of env steps (omit it for no EMA), "
-                    f"got {horizon!r}"
-                )
-            self.ema_horizon = float(horizon)
+        if self.ema_horizon is not None:
+            try:
+                self.ema_horizon = check_horizon(self.ema_horizon, "curriculum ema_horizon", " (omit it for no EMA)")
+            except ValueError as error:
+                raise ConfigError(str(error)) from error
 
     @classmethod
     def single(cls, env: str, env_kwargs: Dict[str, Any], eval_env_kwargs: Dict[str, Any], **kwargs: Any) -> Curriculum:

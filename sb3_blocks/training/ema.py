@@ -27,10 +27,22 @@ from __future__ import annotations
 
 import math
 from contextlib import contextmanager
-from typing import Dict, Iterator, List
+from typing import Any, Dict, Iterator, List
 
 import torch
 from torch import nn
+
+
+def check_horizon(horizon: Any, what: str = "the EMA horizon", hint: str = "") -> float:
+    """``horizon`` as a float, if it is a positive number of env steps.
+
+    :param what: how the message names it
+    :param hint: said after the rule (e.g. how to switch the average off)
+    :raises ValueError: otherwise, naming ``what`` and the value
+    """
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not horizon > 0:
+        raise ValueError(f"{what} must be a positive number of env steps{hint}, got {horizon!r}")
+    return float(horizon)
 
 
 class PolicyEMA:
@@ -43,9 +55,7 @@ class PolicyEMA:
     """
 
     def __init__(self, policy: nn.Module, horizon: float) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not horizon > 0:
-            raise ValueError(f"the EMA horizon must be a positive number of env steps, got {horizon!r}")
-        self.horizon = float(horizon)
+        self.horizon = check_horizon(horizon)
         self.reset(policy)
 
     def reset(self, policy: nn.Module) -> None:

@@ -40,21 +40,19 @@ def cli_args(tmp_path: Path, *extra: str) -> List[str]:
     return ["-f", str(tmp_path / "logs"), "-conf", str(write_conf(tmp_path)), "--verbose", "0", *extra]
 
 
+def tiny_args(tmp_path: Path, **args: Any) -> TrainArgs:
+    """:class:`TrainArgs` of a run under ``tmp_path/logs`` with the tiny config, quiet, no
+    periodic checkpoints; ``args`` override or add to them."""
+    if "conf_file" not in args:  # write_conf writes tmp_path/tiny.yml: not over a config given
+        args["conf_file"] = str(write_conf(tmp_path))
+    return TrainArgs(**{"log_folder": str(tmp_path / "logs"), "verbose": 0, "save_freq": 0, **args})
+
+
 def start_curriculum(
     tmp_path: Path, curriculum: Path, n_timesteps: int, conf: Optional[Path] = None, **args: Any
 ) -> Trainer:
-    """A new run of ``curriculum`` (not started yet) under ``tmp_path/logs``: the tiny config
-    (or ``conf``), quiet, no periodic checkpoints; ``args`` are more :class:`TrainArgs`."""
-    return start(
-        TrainArgs(
-            **{
-                "curriculum": str(curriculum),
-                "n_timesteps": n_timesteps,
-                "conf_file": str(conf or write_conf(tmp_path)),
-                "log_folder": str(tmp_path / "logs"),
-                "verbose": 0,
-                "save_freq": 0,
-                **args,
-            }
-        )
-    )
+    """A new run of ``curriculum`` (not started yet) with :func:`tiny_args` (or the config
+    ``conf``); ``args`` are more :class:`TrainArgs`."""
+    if conf is not None:
+        args["conf_file"] = str(conf)
+    return start(tiny_args(tmp_path, curriculum=str(curriculum), n_timesteps=n_timesteps, **args))

@@ -15,7 +15,7 @@ from sb3_blocks.training.config import ConfigError
 from sb3_blocks.training.curriculum import Curriculum
 from sb3_blocks.training.ema import PolicyEMA
 from sb3_blocks.training.trainer import TrainArgs, Trainer, resume, start
-from tests.training.helpers import ENV1, ENV2, start_curriculum, write_conf, write_curriculum
+from tests.training.helpers import ENV1, ENV2, start_curriculum, tiny_args, write_conf, write_curriculum
 
 
 class Tiny(nn.Module):
@@ -103,18 +103,8 @@ def test_a_saved_average_that_does_not_fit_names_the_tensor():
 
 
 def run_args(tmp_path, **overrides):
-    values = dict(
-        env=ENV1,
-        conf_file=str(write_conf(tmp_path)),
-        log_folder=str(tmp_path / "logs"),
-        n_timesteps=300,
-        eval_freq=100,
-        eval_episodes=1,
-        save_freq=100,
-        keep_checkpoints=5,
-        verbose=0,
-    )
-    return TrainArgs(**{**values, **overrides})
+    values = dict(env=ENV1, n_timesteps=300, eval_freq=100, eval_episodes=1, save_freq=100, keep_checkpoints=5)
+    return tiny_args(tmp_path, **{**values, **overrides})
 
 
 def policy_state(path):

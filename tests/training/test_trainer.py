@@ -23,7 +23,7 @@ from sb3_blocks.train import main
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.trainer import TrainArgs, Trainer, start
 from tests.envs.helpers import make
-from tests.training.helpers import ENV1, ENV2, cli_args, start_curriculum, write_conf, write_curriculum
+from tests.training.helpers import ENV1, ENV2, cli_args, start_curriculum, tiny_args, write_conf, write_curriculum
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -637,18 +637,7 @@ def test_a_callback_after_eval_sees_each_evaluation_and_can_end_the_run(tmp_path
             self.seen.append((self.num_timesteps, self.parent.last_success_rate))
             return len(self.seen) < 2
 
-    trainer = start(
-        TrainArgs(
-            env=ENV1,
-            n_timesteps=600,
-            conf_file=str(write_conf(tmp_path)),
-            log_folder=str(tmp_path / "logs"),
-            eval_freq=100,
-            eval_episodes=2,
-            verbose=0,
-            save_freq=0,
-        )
-    )
+    trainer = start(tiny_args(tmp_path, env=ENV1, n_timesteps=600, eval_freq=100, eval_episodes=2))
     stop = StopAtSecond()
     trainer.callback_after_eval = stop
     run = trainer.run()
