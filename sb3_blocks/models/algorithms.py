@@ -9,10 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict, Type, Union
 
-from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_blocks.models.sac import GraphSAC
+from sb3_blocks.models.td3 import GraphTD3
 
 #: ``custom_objects`` for ``load``: the saved model's networks without its replay buffer
 #: (a one-slot buffer of SB3's default class instead; HER's would need an env, and the
@@ -26,14 +26,17 @@ WITHOUT_BUFFER: Dict[str, Any] = {
 
 
 def algorithms() -> Dict[str, Type[BaseAlgorithm]]:
-    """Algorithms known by name (``tqc`` where sb3-contrib is installed); ``sac`` is
-    :class:`~sb3_blocks.models.GraphSAC`, SB3's SAC with the leaner gradient step (the same
-    updates; :mod:`sb3_blocks.models.sac`)."""
-    algos: Dict[str, Type[BaseAlgorithm]] = {"sac": GraphSAC, "td3": TD3}
+    """Algorithms known by name (``tqc`` where sb3-contrib is installed): our subclasses of
+    SB3's SAC and TD3 and sb3-contrib's TQC.  ``sac`` is :class:`~sb3_blocks.models.GraphSAC`,
+    SAC with the leaner gradient step (the same updates; :mod:`sb3_blocks.models.sac`);
+    ``td3`` and ``tqc`` are :class:`~sb3_blocks.models.GraphTD3` and ``GraphTQC``, the
+    algorithms themselves.  All three store the action an env reports as executed
+    (:mod:`sb3_blocks.models.executed`, for training wrappers that act in the agent's place)."""
+    algos: Dict[str, Type[BaseAlgorithm]] = {"sac": GraphSAC, "td3": GraphTD3}
     try:
-        from sb3_contrib import TQC
+        from sb3_blocks.models.tqc import GraphTQC
 
-        algos["tqc"] = TQC
+        algos["tqc"] = GraphTQC
     except ImportError:  # pragma: no cover - sb3-contrib is optional
         pass
     return algos

@@ -62,6 +62,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from torch import Tensor
 
+from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.policies import GraphSACPolicy
 
 #: Values of ``warmup_actions``: what acts before ``learning_starts``.
@@ -101,11 +102,14 @@ def foreach_polyak_update(params: Sequence[Tensor], target_params: Sequence[Tens
     torch._foreach_add_(targets, [p.data for p in params], alpha=tau)
 
 
-class GraphSAC(SAC):
+class GraphSAC(ExecutedActionMixin, SAC):
     """SB3's SAC with the leaner gradient step described in the module docstring, and the
     short policy name ``"GraphPolicy"`` for :class:`~sb3_blocks.models.GraphSACPolicy`.
 
-    Takes the arguments of :class:`stable_baselines3.SAC`, and one more.
+    Takes the arguments of :class:`stable_baselines3.SAC`, and two more.  It stores the action
+    an env reports as executed (``info["executed_action"]``, e.g. from
+    :class:`~sb3_blocks.envs.wrappers.ScriptedTakeover`;
+    :class:`~sb3_blocks.models.executed.ExecutedActionMixin`) in place of the proposed one.
     ``GraphSAC("GraphPolicy", env, ...)`` builds the same model as
     ``SAC(GraphSACPolicy, env, ...)``.
 

@@ -40,6 +40,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
+from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.extractors import GraphFeaturesExtractor
 from sb3_blocks.models.policies import GraphContinuousCritic, GraphPolicyOptions, xavier_reset
 
@@ -130,9 +131,11 @@ class GraphTD3Policy(GraphPolicyOptions, TD3Policy):
         return self._graph_critic(features_extractor, GraphContinuousCritic)
 
 
-class GraphTD3(TD3):
+class GraphTD3(ExecutedActionMixin, TD3):
     """SB3's TD3, plus the short policy name ``"GraphPolicy"`` for :class:`GraphTD3Policy`.
 
+    It stores the action an env reports as executed (``info["executed_action"]``,
+    :class:`~sb3_blocks.models.executed.ExecutedActionMixin`) in place of the proposed one.
     Identical to :class:`stable_baselines3.TD3` otherwise; ``TD3.policy_aliases`` itself is
     not changed.  ``GraphTD3("GraphPolicy", env, ...)`` equals ``TD3(GraphTD3Policy, env, ...)``.
     """

@@ -35,6 +35,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import Tensor, nn
 
+from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.extractors import GraphFeaturesExtractor
 from sb3_blocks.models.policies import GraphContinuousCritic, GraphPolicyOptions, xavier_reset
 
@@ -184,9 +185,11 @@ class GraphTQCPolicy(GraphPolicyOptions, TQCPolicy):
         return critic
 
 
-class GraphTQC(TQC):
+class GraphTQC(ExecutedActionMixin, TQC):
     """sb3-contrib's TQC, plus the short policy name ``"GraphPolicy"`` for :class:`GraphTQCPolicy`.
 
+    It stores the action an env reports as executed (``info["executed_action"]``,
+    :class:`~sb3_blocks.models.executed.ExecutedActionMixin`) in place of the proposed one.
     Identical to :class:`sb3_contrib.TQC` otherwise; ``TQC.policy_aliases`` itself is not
     changed.  ``GraphTQC("GraphPolicy", env, ...)`` equals ``TQC(GraphTQCPolicy, env, ...)``.
     """

@@ -275,9 +275,10 @@ def graph_policy_aliases(algo_class: Type[BaseAlgorithm]) -> Dict[str, Type[Any]
     for another algorithm."""
     from sb3_blocks import models
 
-    # Each subclasses the algorithm it is named after and adds only policy aliases.
+    # Each subclasses the algorithm it is named after (its last base; the first is
+    # ExecutedActionMixin) and adds policy aliases.
     for graph_algo in (models.GraphSAC, models.GraphTD3, getattr(models, "GraphTQC", None)):
-        if graph_algo is not None and issubclass(algo_class, graph_algo.__bases__[0]):
+        if graph_algo is not None and issubclass(algo_class, graph_algo.__bases__[-1]):
             return dict(graph_algo.policy_aliases)
     return {}
 

@@ -15,6 +15,8 @@ A curriculum file (YAML)::
         env_kwargs: {p_start_in_gripper: 0.5}   # training env only
         eval_env: ...          # optional, default: env (with the curriculum's env_kwargs)
         hyperparams: {train_freq: 2}            # optional, this stage's steps only
+        env_wrapper:           # optional, training env only (rl-zoo3's format)
+          - sb3_blocks.envs.wrappers.ScriptedTakeover: {probability: 0.3}
         max_steps: 150000      # optional: go on to the next stage after this many env steps
         threshold: 0.95        # optional: this stage's own threshold (default: the curriculum's)
 
@@ -38,11 +40,22 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalC
 from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
 from sb3_blocks.training.ema import check_horizon
+from sb3_blocks.training.env_wrappers import parse_wrappers
 
 #: The options of a curriculum (every key of its file but ``env_kwargs`` and ``stages``).
 CURRICULUM_OPTIONS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "ema_horizon")
 CURRICULUM_KEYS = (*CURRICULUM_OPTIONS, "env_kwargs", "stages")
-STAGE_KEYS = ("name", "env", "env_kwargs", "eval_env", "eval_env_kwargs", "hyperparams", "max_steps", "threshold")
+STAGE_KEYS = (
+    "name",
+    "env",
+    "env_kwargs",
+    "eval_env",
+    "eval_env_kwargs",
+    "hyperparams",
+    "max_steps",
+    "threshold",
+    "env_wrapper",
+)
 #: Algorithm settings a stage may change for its own steps (``hyperparams``), with the check
 #: each value must pass; the others shape the model and stay the run's.
 STAGE_HYPERPARAMS = {
@@ -95,6 +108,10 @@ class Stage:
         curriculum's.  A stage that goes on training an env an earlier stage passed (e.g. a
         larger batch and a lower learning rate once 2 blocks stack) needs a higher one, or the
         curriculum's would end it at its first evaluation
+    :param env_wrapper: gymnasium wrappers of the training env, in rl-zoo3's ``env_wrapper``
+        format (:mod:`sb3_blocks.training.env_wrappers`), e.g. a
+        :class:`~sb3_blocks.envs.wrappers.ScriptedTakeover`; ``None``: none.  Evaluations
+        never see them
     """
 
     env: str
@@ -105,9 +122,11 @@ class Stage:
     hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
     max_steps: Optional[int] = None
     threshold: Optional[float] = None
+    env_wrapper: Any = None
 
     def __post_init__(self) -> None:
         self.name = self.name or self.env
+        parse_wrappers(self.env_wrapper, f"stage {self.name!r}")
         self.eval_env = self.eval_env or self.env
         steps = self.max_steps
         if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
@@ -213,6 +232,7 @@ class Curriculum:
                     hyperparams=_check_stage_hyperparams(raw.get("hyperparams") or {}, f"stage {i} of {path}"),
                     max_steps=max_steps,
                     threshold=raw.get("threshold"),
+                    env_wrapper=raw.get("env_wrapper"),
                 )
             )
         options = {key: data[key] for key in CURRICULUM_OPTIONS if key in data}

@@ -60,6 +60,7 @@ from sb3_blocks.training.config import (
 )
 from sb3_blocks.training.curriculum import STAGE_HYPERPARAMS, Curriculum, CurriculumCallback, Stage
 from sb3_blocks.training.ema import PolicyEMA
+from sb3_blocks.training.env_wrappers import wrapper_class
 from sb3_blocks.training.logs import run_logger
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 from sb3_blocks.training.slots import widen_buffer, widening_problem
@@ -222,8 +223,9 @@ class Trainer:
     def make_train_env(self, num_timesteps: int) -> VecEnv:
         stage = self.current
         monitor_dir = self.run_dir / "monitor" / f"{num_timesteps:012d}_stage{self.stage}"
+        wrap = wrapper_class(stage.env_wrapper, f"stage {self.stage} ({stage.name})")
         return make_vec_env(
-            lambda **kw: build_env(stage.env, **kw),
+            lambda **kw: build_env(stage.env, **kw) if wrap is None else wrap(build_env(stage.env, **kw)),
             n_envs=self.n_envs,
             seed=self.args.seed + 7919 * self.stage + num_timesteps,
             env_kwargs=dict(stage.env_kwargs),

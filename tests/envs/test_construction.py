@@ -11,7 +11,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.envs.ids import CASES, REWARD_TYPES
-from tests.envs.helpers import env_id, make, scripted_action
+from sb3_blocks.envs.scripted import PickAndPlaceScript
+from tests.envs.helpers import env_id, make
 
 SAMPLE = [(n, case, reward) for n in (1, 2, 4) for case in CASES for reward in REWARD_TYPES]
 
@@ -360,13 +361,13 @@ def test_a_scripted_controller_solves_the_task(n_blocks, stack_only, at_least):
     """The physics allow what the agent must learn: grasp from the table, carry, hold in the
     air, stack.  (A learning run that fails cannot blame the simulation.)"""
     env = make(n_blocks, reward_type="Incremental", stack_only=stack_only)
+    script = PickAndPlaceScript(table_height=env.unwrapped.height_offset)
     successes = []
     for seed in range(20):
         obs, _ = env.reset(seed=seed)
-        state: dict = {}
         terminated = truncated = False
         while not (terminated or truncated):
-            obs, reward, terminated, truncated, info = env.step(scripted_action(obs, state))
+            obs, reward, terminated, truncated, info = env.step(script(obs))
         assert not terminated, "FetchBlockConstruction episodes only end by truncation"
         successes.append(info["is_success"])
         if info["is_success"]:

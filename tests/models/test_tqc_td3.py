@@ -24,7 +24,7 @@ from sb3_blocks.models import (
     GraphTD3Policy,
     normal_action_noise,
 )
-from sb3_blocks.models.algorithms import load_networks
+from sb3_blocks.models.algorithms import algorithms, load_networks
 from sb3_blocks.train import main
 from sb3_blocks.training.config import load_file, resolve, resolve_policy, select_entry
 from tests.models.helpers import TINY, _her_model, _observations, _permute_blocks
@@ -309,6 +309,8 @@ def test_evaluation_loads_each_zip_as_the_algorithm_that_saved_it(learned, tmp_p
     name, model, _ = learned
     model.save(tmp_path / "model.zip")
     loaded = load_model(str(tmp_path / "model.zip"))
-    assert type(loaded) is ALGOS[name] and type(loaded.policy) is POLICIES[name][0]  # not SAC, which accepts TQC zips
+    # GraphTQC / GraphTD3 (the algorithms, storing executed actions), not SAC, which accepts TQC zips
+    assert type(loaded) is algorithms()[name] and issubclass(type(loaded), ALGOS[name])
+    assert type(loaded.policy) is POLICIES[name][0]
     obs, _ = FetchBlockConstructionEnv(n_blocks=2).reset(seed=1)
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])

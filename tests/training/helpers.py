@@ -5,8 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+import pytest
 import yaml
 
+from sb3_blocks.train import main
+from sb3_blocks.training.config import ConfigError
+from sb3_blocks.training.curriculum import Curriculum
 from sb3_blocks.training.trainer import TrainArgs, Trainer, start
 
 ENV1 = "FetchBlockConstruction_1Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1"
@@ -56,3 +60,15 @@ def start_curriculum(
     if conf is not None:
         args["conf_file"] = str(conf)
     return start(tiny_args(tmp_path, curriculum=str(curriculum), n_timesteps=n_timesteps, **args))
+
+
+def assert_curriculum_refused(tmp_path: Path, capsys: Any, path: Path, where: str, message: str) -> None:
+    """The curriculum at ``path`` is a :class:`ConfigError` naming ``where`` and saying
+    ``message``, and the CLI prints it as one line, exits 2 and writes no run folder."""
+    with pytest.raises(ConfigError, match=where) as error:
+        Curriculum.from_file(str(path))
+    assert message in str(error.value)
+    assert main(cli_args(tmp_path, "--curriculum", str(path))) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "logs").exists()

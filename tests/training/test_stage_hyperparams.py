@@ -7,10 +7,8 @@ import yaml
 
 from sb3_blocks.train import main
 from sb3_blocks.training import checkpoint as ckpt
-from sb3_blocks.training.config import ConfigError
-from sb3_blocks.training.curriculum import Curriculum
 from sb3_blocks.training.trainer import TrainArgs, Trainer, resume, start
-from tests.training.helpers import ENV1, ENV2, cli_args, write_conf, write_curriculum
+from tests.training.helpers import ENV1, ENV2, assert_curriculum_refused, cli_args, write_conf, write_curriculum
 
 FIRST = {"train_freq": 2, "gradient_steps": 3, "batch_size": 8, "learning_rate": 0.01, "gamma": 0.9}
 
@@ -110,10 +108,4 @@ def test_a_resumed_run_goes_on_with_its_stage_settings(tmp_path):
 )
 def test_bad_stage_settings_are_one_line_naming_the_stage(tmp_path, capsys, first, message):
     path = two_stages(tmp_path, first)
-    with pytest.raises(ConfigError, match="stage 0 of") as error:
-        Curriculum.from_file(str(path))
-    assert message in str(error.value)
-    assert main(cli_args(tmp_path, "--curriculum", str(path))) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and message in err[0], err
-    assert not (tmp_path / "logs").exists()
+    assert_curriculum_refused(tmp_path, capsys, path, "stage 0 of", message)
