@@ -60,7 +60,7 @@ def test_averaging_refuses_what_cannot_be_averaged_and_never_overwrites(tmp_path
     with pytest.raises(EvaluationError, match=r"wide.zip: .* has shape \(16, 32\)|wide.zip: .* has shape \(32,"):
         average_models([a, wide])
     with pytest.raises(
-        EvaluationError, match=r"td3.zip is a TD3 with .*a.zip a \w*SAC with .*average models of one run"
+        EvaluationError, match=r"td3.zip is a \w*TD3 with .*a.zip a \w*SAC with .*average models of one run"
     ):
         average_models([a, td3])
     existing = tmp_path / "existing.zip"
