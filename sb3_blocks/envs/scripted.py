@@ -24,7 +24,7 @@ Usage::
 
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -88,7 +88,7 @@ class PickAndPlaceScript:
     def _towards(self, grip: np.ndarray, target: np.ndarray) -> np.ndarray:
         return self.gain * (target - grip)
 
-    def plan(self, obs: Dict[str, np.ndarray]) -> tuple:
+    def plan(self, obs: Dict[str, np.ndarray]) -> Tuple[np.ndarray, float]:
         """The noiseless action as ``(motion (3,), fingers)``: what :meth:`__call__` adds noise to."""
         o = np.asarray(obs["observation"], dtype=np.float64)
         mask = obs.get("block_mask")
