@@ -37,6 +37,18 @@ replay buffer (``-i`` without ``--replay-buffer``) fills it with its own behavio
 any update, e.g. ``-params learning_starts:150000 warmup_actions:policy``: collection
 without updates runs several times faster than training.
 
+**Behaviour cloning on demonstrated steps** (``bc_coef``, default 0: off).  With ``bc_coef >
+0`` each actor update adds :func:`~sb3_blocks.models.demos.q_filtered_bc_loss` on a batch of
+``bc_batch_size`` stored transitions that a training wrapper marked ``info["scripted"]``
+(e.g. :class:`~sb3_blocks.envs.wrappers.ScriptedTakeover`'s): the squared distance of the
+actor's deterministic action to the demonstrated one, where the critics rate the latter higher
+(``bc_q_filter``; Nair et al. 2018).  The replay buffer must store infos
+(``HerReplayBuffer(copy_info_dict=True)``); which stored transitions are demonstrations is
+read from them (:class:`~sb3_blocks.models.demos.DemoIndex`).  The demonstrated batch is
+passed through the networks in evaluation mode, so that it does not enter the input
+statistics.  Logged: ``train/bc_loss``, ``train/bc_kept`` (the share the Q-filter kept) and
+``train/bc_demos`` (demonstrated transitions in the buffer).
+
 Usage::
 
     from sb3_blocks.models import GraphSAC
@@ -52,16 +64,18 @@ not modified.  Models saved by ``GraphSAC`` load with ``SAC.load`` and the other
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Any, ClassVar, Dict, Iterator, Optional, Sequence, Tuple, Type
+from typing import Any, ClassVar, Dict, Iterator, List, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from torch import Tensor
 
+from sb3_blocks.models.demos import DemoIndex, q_filtered_bc_loss
 from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.policies import GraphSACPolicy
 
@@ -119,9 +133,15 @@ class GraphSAC(ExecutedActionMixin, SAC):
     :param warmup_actions: what acts in the first ``learning_starts`` steps: ``"random"`` (the
         default, SB3's uniform random actions) or ``"policy"`` (the policy's stochastic
         actions; see the module docstring)
+    :param bc_coef: weight of the behaviour-cloning term on demonstrated steps (see the
+        module docstring); 0 (the default) is SB3's SAC
+    :param bc_batch_size: demonstrated transitions per actor update when ``bc_coef > 0``
+    :param bc_q_filter: clone a demonstrated action only where the critics rate it above the
+        actor's own (True, the default); False clones every one
     :param kwargs: keyword arguments of :class:`stable_baselines3.SAC`
-    :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer, or
-        ``warmup_actions`` is neither ``"random"`` nor ``"policy"``
+    :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer,
+        ``warmup_actions`` is neither ``"random"`` nor ``"policy"``, ``bc_coef`` is negative
+        or ``bc_batch_size`` is not a positive integer
     :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
         to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
     """
@@ -132,16 +152,46 @@ class GraphSAC(ExecutedActionMixin, SAC):
     }
     fast_train: bool = True
 
-    def __init__(self, *args: Any, critic_warmup_steps: int = 0, warmup_actions: str = "random", **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *args: Any,
+        critic_warmup_steps: int = 0,
+        warmup_actions: str = "random",
+        bc_coef: float = 0.0,
+        bc_batch_size: int = 128,
+        bc_q_filter: bool = True,
+        **kwargs: Any,
+    ) -> None:
         if isinstance(critic_warmup_steps, bool) or not isinstance(critic_warmup_steps, (int, np.integer)):
             raise ValueError(f"critic_warmup_steps must be an integer >= 0, got {critic_warmup_steps!r}")
         if critic_warmup_steps < 0:
             raise ValueError(f"critic_warmup_steps must be >= 0 (0 turns the warm-up off), got {critic_warmup_steps}")
         if warmup_actions not in WARMUP_ACTIONS:
             raise ValueError(f"warmup_actions must be one of {', '.join(WARMUP_ACTIONS)}, got {warmup_actions!r}")
+        if isinstance(bc_coef, bool) or not isinstance(bc_coef, (int, float)) or not bc_coef >= 0:
+            raise ValueError(f"bc_coef must be a number >= 0 (0 turns behaviour cloning off), got {bc_coef!r}")
+        if isinstance(bc_batch_size, bool) or not isinstance(bc_batch_size, (int, np.integer)) or bc_batch_size < 1:
+            raise ValueError(f"bc_batch_size must be a positive integer, got {bc_batch_size!r}")
         self.critic_warmup_steps = int(critic_warmup_steps)
         self.warmup_actions = str(warmup_actions)
+        self.bc_coef = float(bc_coef)
+        self.bc_batch_size = int(bc_batch_size)
+        self.bc_q_filter = bool(bc_q_filter)
+        self.demo_index = DemoIndex()
         super().__init__(*args, **kwargs)
+
+    def _excluded_save_params(self) -> List[str]:
+        """SB3's, and the demonstration index (rebuilt from the buffer's infos)."""
+        return [*super()._excluded_save_params(), "demo_index"]
+
+    def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any) -> None:
+        """Store the step as SB3 does (the executed action where an info reports one), and
+        mark its demonstrated transitions when behaviour cloning is on (``args``: SB3's
+        ``buffer_action, new_obs, reward, dones, infos``)."""
+        position = replay_buffer.pos
+        super()._store_transition(replay_buffer, *args)
+        if self.bc_coef > 0:
+            self.demo_index.record(replay_buffer, position, args[-1])
 
     def _sample_action(
         self, learning_starts: int, action_noise: Optional[ActionNoise] = None, n_envs: int = 1
@@ -166,9 +216,15 @@ class GraphSAC(ExecutedActionMixin, SAC):
                     f"critic_warmup_steps={warmup} needs GraphSAC's own step: set model.fast_train = True"
                     " (SB3's SAC.train always updates the actor)"
                 )
+            if self.bc_coef > 0:
+                raise ValueError(
+                    f"bc_coef={self.bc_coef} needs GraphSAC's own step: set model.fast_train = True or bc_coef = 0"
+                )
             super().train(gradient_steps, batch_size)
             return
         assert self.replay_buffer is not None, "train() needs a replay buffer (call learn() or _setup_model())"
+        if self.bc_coef > 0:
+            self.demo_index.sync(self.replay_buffer)
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
@@ -179,6 +235,8 @@ class GraphSAC(ExecutedActionMixin, SAC):
         target_params = list(self.critic_target.parameters())
         ent_coef_losses, ent_coefs = [], []
         actor_losses, critic_losses = [], []
+        bc_losses: List[float] = []
+        bc_kept: List[float] = []
 
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -223,9 +281,12 @@ class GraphSAC(ExecutedActionMixin, SAC):
             self.critic.optimizer.step()
 
             if learn_actor:
+                bc_loss = self._bc_term(bc_kept) if self.bc_coef > 0 else None
                 actor_losses.append(
-                    self._actor_step(replay_data.observations, actions_pi, log_prob, ent_coef, critic_params)
+                    self._actor_step(replay_data.observations, actions_pi, log_prob, ent_coef, critic_params, bc_loss)
                 )
+                if bc_loss is not None:
+                    bc_losses.append(bc_loss.item())
 
             if gradient_step % self.target_update_interval == 0:
                 foreach_polyak_update(critic_params, target_params, self.tau)
@@ -239,21 +300,51 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if len(ent_coef_losses) > 0:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+        if self.bc_coef > 0:
+            self.logger.record("train/bc_demos", self.demo_index.count)
+            if bc_losses:
+                self.logger.record("train/bc_loss", np.mean(bc_losses))
+                self.logger.record("train/bc_kept", np.mean(bc_kept))
+
+    def _bc_term(self, kept: List[float]) -> Optional[Tensor]:
+        """The behaviour-cloning loss on one batch of demonstrated transitions (None when the
+        buffer holds none yet), computed in evaluation mode; appends the kept share to
+        ``kept``."""
+        demos = self.demo_index.sample(self.bc_batch_size, env=self._vec_normalize_env)
+        if demos is None:
+            return None
+        self.policy.set_training_mode(False)
+        try:
+            term = q_filtered_bc_loss(self.actor, self.critic, demos, self.bc_coef, self.bc_q_filter)
+        finally:
+            self.policy.set_training_mode(True)
+        kept.append(term.kept)
+        return term.loss
 
     def _actor_step(
-        self, observations: Any, actions_pi: Tensor, log_prob: Tensor, ent_coef: Tensor, critic_params: Sequence[Tensor]
+        self,
+        observations: Any,
+        actions_pi: Tensor,
+        log_prob: Tensor,
+        ent_coef: Tensor,
+        critic_params: Sequence[Tensor],
+        bc_loss: Optional[Tensor] = None,
     ) -> float:
         r"""One actor update, :math:`\alpha \log\pi(a|s) - \min_j Q_j(s, a)` with
         :math:`a \sim \pi(s)`, differentiated with respect to the action only (the critics
-        are frozen while it is recorded); returns the loss."""
+        are frozen while it is recorded), plus ``bc_loss`` where given; returns the SAC part
+        of the loss (SB3's ``train/actor_loss``)."""
         with frozen(critic_params):
             q_values_pi = torch.cat(self.critic(observations, actions_pi), dim=1)
         min_qf_pi, _ = torch.min(q_values_pi, dim=1, keepdim=True)
         actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+        logged = actor_loss.item()
+        if bc_loss is not None:
+            actor_loss = actor_loss + bc_loss
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
         self.actor.optimizer.step()
-        return actor_loss.item()
+        return logged
 
 
 __all__ = ["GraphSAC", "foreach_polyak_update", "frozen"]

@@ -664,28 +664,35 @@ def stages_reading_info(curriculum: Curriculum) -> List[int]:
     return reading
 
 
-def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Optional[List[int]]:
+def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Optional[str]:
     """Set ``copy_info_dict=True`` in a HER buffer's kwargs when a stage's reward reads
-    infos (SB3's default, False, would relabel those stages with empty infos); a config that
-    sets it False for such a stage is an error.  Returns the stages that read infos, or None
-    when nothing changed."""
+    infos (SB3's default, False, would relabel those stages with empty infos) or behaviour
+    cloning reads which steps were demonstrated (``bc_coef > 0``); a config that sets it
+    False then is an error.  Returns why the infos are stored, or None when nothing changed."""
     buffer_class = resolved.get("replay_buffer_class")
     if not (isinstance(buffer_class, type) and issubclass(buffer_class, HerReplayBuffer)):
         return None
     reading = stages_reading_info(curriculum)
-    if not reading:
+    reasons = []
+    if reading:
+        reasons.append(
+            f"stage {', '.join(map(str, reading))} computes rewards from each transition's info"
+            " (held_penalty or release_bonus)"
+        )
+    if float(resolved.get("bc_coef") or 0) > 0:
+        reasons.append("bc_coef > 0 reads which transitions were demonstrated from each transition's info")
+    if not reasons:
         return None
     kwargs = dict(resolved.get("replay_buffer_kwargs") or {})
     if kwargs.get("copy_info_dict", True) is False:
         raise ConfigError(
-            f"stage {reading[0]} computes rewards from each transition's info (held_penalty or release_bonus), "
-            "but replay_buffer_kwargs sets copy_info_dict: false; remove it or set it true"
+            f"{reasons[0]}, but replay_buffer_kwargs sets copy_info_dict: false; remove it or set it true"
         )
     if kwargs.get("copy_info_dict"):
         return None
     kwargs["copy_info_dict"] = True
     resolved["replay_buffer_kwargs"] = kwargs
-    return reading
+    return "; ".join(reasons)
 
 
 def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
@@ -764,10 +771,7 @@ def start(args: TrainArgs) -> Trainer:
     state = {"stage": args.start_stage, "history": skipped}
     trainer = Trainer(args, run_dir, algo_class, resolved, curriculum, n_envs, n_timesteps, state)
     if reading_info:
-        trainer._log(
-            f"replay buffer stores every transition's info (copy_info_dict): stage(s) "
-            f"{', '.join(map(str, reading_info))} compute rewards from it"
-        )
+        trainer._log(f"replay buffer stores every transition's info (copy_info_dict): {reading_info}")
     # A fresh folder of our own: if building the envs or the model fails, remove it again.
     run_dir.mkdir(parents=True, exist_ok=False)
     try:

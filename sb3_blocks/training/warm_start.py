@@ -272,8 +272,8 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> int:
     infos_needed = bool(model.replay_buffer_kwargs.get("copy_info_dict"))
     if isinstance(buffer, HerReplayBuffer) and infos_needed and not buffer.copy_info_dict:
         raise ConfigError(
-            f"replay buffer {path} stores no infos (copy_info_dict False), but this run's reward reads them "
-            "(held_penalty or release_bonus): start without --replay-buffer"
+            f"replay buffer {path} stores no infos (copy_info_dict False), but this run reads them "
+            "(a held_penalty or release_bonus reward, or bc_coef > 0): start without --replay-buffer"
         )
     model.replay_buffer = buffer
     if isinstance(buffer, HerReplayBuffer):

@@ -696,7 +696,7 @@ def test_a_reward_that_reads_infos_gets_a_buffer_that_stores_them_and_keeps_it_o
     transition's info (SB3's copy_info_dict, off by default), trains on it, and a resumed run
     goes on with the same buffer."""
     assert main(cli_args(tmp_path, "--env", ENV2, "-n", "300", "--eval-freq", "1000", "--verbose", "1", *RELEASED)) == 0
-    assert "replay buffer stores every transition's info (copy_info_dict): stage(s) 0 compute rewards" in (
+    assert "replay buffer stores every transition's info (copy_info_dict): stage 0 computes rewards" in (
         capsys.readouterr().out
     )
     run = only_run(tmp_path)
@@ -750,5 +750,5 @@ def test_a_reward_that_reads_infos_refuses_a_buffer_that_drops_them(tmp_path, ca
         )
         == 2
     )
-    assert "stores no infos (copy_info_dict False), but this run's reward reads them" in capsys.readouterr().err
+    assert "stores no infos (copy_info_dict False), but this run reads them (a held_penalty" in capsys.readouterr().err
     assert not second.exists() or not any(second.rglob("config.yml"))
