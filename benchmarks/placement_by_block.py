@@ -16,6 +16,10 @@ episodes in which
 * ``held_end``: both fingers touch a block at the last step (``info["held"]``),
 * ``failed_held``: the episode fails with a block still held at the last step (a block
   kept in the gripper instead of the next one fetched),
+* ``held_at_goal``: ``failed_held``, and the held block is at its own goal (it counts as
+  placed, yet is never let go of),
+* ``held_centred``: ``held_at_goal``, and the held block is within half a block (2.5 cm) of its
+  goal horizontally, where it would stand if let go,
 * ``stuck0``: over the last ``50 (N - 1)`` steps (the time budget of the blocks after block 0),
   block 0 is at its goal and no other block is, at every step,
 * ``hover``: ``stuck0``, and the gripper stays more than 10 cm from every other block over
@@ -47,6 +51,7 @@ import numpy as np
 import torch
 
 import sb3_blocks  # noqa: F401  (registers the envs)
+from sb3_blocks.envs.goals import BLOCK_SIZE
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.rewards import DISTANCE_THRESHOLD, split_goal
 from sb3_blocks.evaluation.suite import load_model, policy_for
@@ -121,14 +126,20 @@ def placement(
         # block i within half the threshold of goal j: the goals of a tower are one threshold apart
         near = np.linalg.norm(blocks[:n, None] - goals[None], axis=-1) < DISTANCE_THRESHOLD / 2
         swapped = float((near & ~np.eye(n, dtype=bool)).any())
-        held = float(np.any(np.asarray(info["held"]) > 0))
+        held_by_block = np.asarray(info["held"], dtype=float).reshape(-1)[:n]
+        held = float(np.any(held_by_block > 0))
         success = float(info["is_success"])
+        grasped = int(np.argmax(held_by_block))  # the held block, where one is held
+        held_at_goal = held * (1.0 - success) * float(at_goal[grasped])
+        centred = float(np.linalg.norm(blocks[grasped, :2] - goals[grasped, :2]) < BLOCK_SIZE / 2)
         rows.append(
             [start0, ever0, float(at_goal[0]), end1, lift0, float(first == 0), swapped, float(at_goal.sum())]
-            + [closest, final, held, held * (1.0 - success), stuck0, hover, success]
+            + [closest, final, held, held * (1.0 - success), held_at_goal, held_at_goal * centred]
+            + [stuck0, hover, success]
         )
     names = ["start0", "ever0", "end0", "end1", "lift0", "first0", "swapped", "placed"]
-    names += ["closest_gripper_to_block0", "final_gripper_to_block0", "held_end", "failed_held", "stuck0", "hover"]
+    names += ["closest_gripper_to_block0", "final_gripper_to_block0", "held_end", "failed_held"]
+    names += ["held_at_goal", "held_centred", "stuck0", "hover"]
     return dict(zip(names + ["success"], np.mean(rows, axis=0).tolist()))
 
 

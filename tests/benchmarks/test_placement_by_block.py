@@ -1,4 +1,5 @@
-"""benchmarks/placement_by_block.py counts the hover after block 0 (``stuck0``, ``hover``)."""
+"""benchmarks/placement_by_block.py counts the hover after block 0 (``stuck0``, ``hover``) and
+the failures with a block held at its goal (``held_at_goal``, ``held_centred``)."""
 
 import numpy as np
 import pytest
@@ -28,6 +29,20 @@ class GoAboveBlock1:
         return np.append(np.clip(10 * (target - gripper), -1, 1), 1.0).astype(np.float32), None
 
 
+class GraspBlock0:
+    """A policy that moves the open gripper over block 0 (at its goal), down onto it, closes on
+    it and holds it there."""
+
+    def predict(self, obs, deterministic=True):
+        blocks, gripper = split_goal(obs["achieved_goal"])
+        offset = blocks[0] - gripper
+        if np.linalg.norm(offset) < 0.01:
+            return np.array([0.0, 0.0, 0.0, -1.0], dtype=np.float32), None
+        if np.linalg.norm(offset[:2]) > 0.005:
+            offset[2] += 0.05  # over the block first
+        return np.append(np.clip(10 * offset, -1, 1), 1.0).astype(np.float32), None
+
+
 @pytest.mark.parametrize("policy, hover", [(StandStill(), 1.0), (GoAboveBlock1(), 0.0)])
 def test_block_0_alone_at_its_goal_is_stuck_and_a_gripper_clear_of_block_1_hovers(monkeypatch, policy, hover):
     """Block 0 starts at its goal (the Simple case) and block 1 never reaches its own: every
@@ -40,3 +55,16 @@ def test_block_0_alone_at_its_goal_is_stuck_and_a_gripper_clear_of_block_1_hover
     assert result["stuck0"] == 1.0, f"block 0 stays at its goal alone, got stuck0={result['stuck0']}"
     assert result["hover"] == hover, f"expected hover={hover}, got {result['hover']}"
     assert result["success"] == 0.0, f"block 1 never reaches its goal, got success={result['success']}"
+
+
+@pytest.mark.parametrize("policy, held", [(StandStill(), 0.0), (GraspBlock0(), 1.0)])
+def test_a_failure_holding_block_0_at_its_goal_counts_as_held_at_goal_and_centred(monkeypatch, policy, held):
+    """Block 0 starts at its goal; a policy that grasps it there and never lets go fails every
+    episode with the block held at its goal, within 2.5 cm of it (``held_centred``); one that
+    never touches it holds nothing."""
+    script = load_script("placement_by_block")
+    monkeypatch.setattr(script, "load_model", lambda path: None)
+    monkeypatch.setattr(script, "policy_for", lambda model, space: policy)
+    result = script.placement("unused.zip", SIMPLE2, 3, 30, {})
+    for key in ("failed_held", "held_at_goal", "held_centred"):
+        assert result[key] == held, f"expected {key}={held}, got {result[key]} ({result})"
