@@ -6,7 +6,8 @@ runs a model (deterministic) on ``--episodes`` fresh episodes (reset seeds ``--s
 ``--seed + 1``, ...) twice: as is, and with one forced release.  The first time a block has
 been held at its own goal for ``--hold-steps`` steps while another block is misplaced, the
 fingers open for 3 steps (no motion), the gripper rises for 3 more with the fingers open, and
-the policy acts again.  It prints
+the policy acts again: :class:`sb3_blocks.envs.wrappers.ReleaseTakeover` with its defaults in
+every episode, the release that training can use.  It prints
 
 * ``forced``: the episodes with a forced release,
 * ``stayed``: of those, the ones whose released block is still at its goal after the 6 steps,
@@ -35,43 +36,26 @@ import torch
 
 import sb3_blocks  # noqa: F401  (registers the envs)
 from sb3_blocks.envs.rewards import DISTANCE_THRESHOLD, split_goal
+from sb3_blocks.envs.wrappers import ReleaseTakeover
 from sb3_blocks.evaluation.suite import load_model, policy_for
 from sb3_blocks.training.config import parse_overrides
 
-OPEN = np.array([0.0, 0.0, 0.0, 1.0], dtype=np.float32)  # fingers open, no motion
-RISE = np.array([0.0, 0.0, 0.5, 1.0], dtype=np.float32)  # up, fingers open
-RELEASE = [OPEN] * 3 + [RISE] * 3
 
-
-def run_episode(env: gym.Env, policy: Any, seed: int, hold_steps: Optional[int]) -> Dict[str, bool]:
-    """One episode from reset seed ``seed``; with ``hold_steps`` set, the release of the module
-    docstring is forced once.  Returns ``success``, ``forced`` and ``stayed``."""
+def run_episode(env: ReleaseTakeover, policy: Any, seed: int) -> Dict[str, bool]:
+    """One episode from reset seed ``seed`` through ``env`` (a :class:`ReleaseTakeover`, whose
+    ``probability`` 1 forces the release and 0 never does).  Returns ``success``, ``forced``
+    and ``stayed``."""
     obs, info = env.reset(seed=seed)
-    n = int(info.get("n_blocks", 0)) or split_goal(obs["desired_goal"])[0].shape[0]
-    goals = split_goal(obs["desired_goal"])[0][:n]
-    held_run, forced, stayed, released, queue = 0, False, False, -1, []
-    done = False
+    goals = split_goal(obs["desired_goal"])[0]
+    stayed, done = False, False
     while not done:
-        blocks = split_goal(obs["achieved_goal"])[0][:n]
-        at_goal = np.linalg.norm(blocks - goals, axis=-1) < DISTANCE_THRESHOLD
-        held = np.asarray(info.get("held", np.zeros(n)), dtype=float).reshape(-1)[:n]
-        grasped = int(np.argmax(held))
-        holding_placed = bool(held.any() and at_goal[grasped] and not at_goal.all())
-        held_run = held_run + 1 if holding_placed else 0
-        if hold_steps is not None and not forced and held_run >= hold_steps:
-            forced, released, queue = True, grasped, list(RELEASE)
-        if queue:
-            action = queue.pop(0)
-            check = not queue
-        else:
-            action, _ = policy.predict(obs, deterministic=True)
-            check = False
+        action, _ = policy.predict(obs, deterministic=True)
         obs, _, terminated, truncated, info = env.step(action)
         done = terminated or truncated
-        if check:
-            after = split_goal(obs["achieved_goal"])[0][released]
-            stayed = bool(np.linalg.norm(after - goals[released]) < DISTANCE_THRESHOLD)
-    return {"success": bool(info["is_success"]), "forced": forced, "stayed": stayed}
+        if info.get("scripted") and not env.releasing:  # the release's last step
+            offset = split_goal(obs["achieved_goal"])[0][env.released_block] - goals[env.released_block]
+            stayed = bool(np.linalg.norm(offset) < DISTANCE_THRESHOLD)
+    return {"success": bool(info["is_success"]), "forced": env.releases > 0, "stayed": stayed}
 
 
 def forced_release(
@@ -80,12 +64,13 @@ def forced_release(
     """The counts and shares of the module docstring over ``episodes`` episodes."""
     if hold_steps < 1:
         raise SystemExit(f"--hold-steps must be at least 1, got {hold_steps}")
-    env = gym.make(env_id, **env_kwargs)
-    policy = policy_for(load_model(model_path), env.observation_space)
+    plain = ReleaseTakeover(gym.make(env_id, **env_kwargs), probability=0.0)
+    forcing = ReleaseTakeover(gym.make(env_id, **env_kwargs), probability=1.0, hold_steps=hold_steps)
+    policy = policy_for(load_model(model_path), plain.observation_space)
     rows: List[List[float]] = []
     for k in range(episodes):
-        as_is = run_episode(env, policy, seed + k, None)
-        forced = run_episode(env, policy, seed + k, hold_steps)
+        as_is = run_episode(plain, policy, seed + k)
+        forced = run_episode(forcing, policy, seed + k)
         f = float(forced["forced"])
         rows.append([f, f * forced["stayed"], f * as_is["success"], f * forced["success"]])
         rows[-1] += [float(as_is["success"]), float(forced["success"])]

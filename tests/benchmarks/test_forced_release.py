@@ -4,7 +4,8 @@ import pytest
 
 import sb3_blocks  # noqa: F401  (registers the envs)
 from tests.benchmarks.helpers import load_script
-from tests.benchmarks.test_placement_by_block import SIMPLE2, GraspBlock0, StandStill
+from tests.benchmarks.test_placement_by_block import SIMPLE2, StandStill
+from tests.envs.helpers import GraspBlock0
 
 
 @pytest.mark.parametrize("policy, forced", [(StandStill(), 0.0), (GraspBlock0(), 2.0)])

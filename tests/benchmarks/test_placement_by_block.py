@@ -7,6 +7,7 @@ import pytest
 import sb3_blocks  # noqa: F401  (registers the envs)
 from sb3_blocks.envs.rewards import split_goal
 from tests.benchmarks.helpers import load_script
+from tests.envs.helpers import GraspBlock0
 
 SIMPLE2 = (
     "FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase_Simple-v1"
@@ -27,20 +28,6 @@ class GoAboveBlock1:
         blocks, gripper = split_goal(obs["achieved_goal"])
         target = blocks[1] + np.array([0.0, 0.0, 0.05])
         return np.append(np.clip(10 * (target - gripper), -1, 1), 1.0).astype(np.float32), None
-
-
-class GraspBlock0:
-    """A policy that moves the open gripper over block 0 (at its goal), down onto it, closes on
-    it and holds it there."""
-
-    def predict(self, obs, deterministic=True):
-        blocks, gripper = split_goal(obs["achieved_goal"])
-        offset = blocks[0] - gripper
-        if np.linalg.norm(offset) < 0.01:
-            return np.array([0.0, 0.0, 0.0, -1.0], dtype=np.float32), None
-        if np.linalg.norm(offset[:2]) > 0.005:
-            offset[2] += 0.05  # over the block first
-        return np.append(np.clip(10 * offset, -1, 1), 1.0).astype(np.float32), None
 
 
 @pytest.mark.parametrize("policy, hover", [(StandStill(), 1.0), (GoAboveBlock1(), 0.0)])

@@ -9,6 +9,7 @@ import numpy as np
 
 import sb3_blocks  # noqa: F401  (registers the ids)
 from sb3_blocks.envs import EnvId, format_env_id
+from sb3_blocks.envs.rewards import split_goal
 
 
 def env_id(n_blocks: int = 1, **fields: Any) -> str:
@@ -30,3 +31,17 @@ class Recorder(gym.Wrapper):
     def step(self, action: Any) -> Any:
         self.actions.append(np.array(action, dtype=np.float32))
         return self.env.step(action)
+
+
+class GraspBlock0:
+    """A policy that moves the open gripper over block 0 (at its goal), down onto it, closes on
+    it and holds it there."""
+
+    def predict(self, obs, deterministic=True):
+        blocks, gripper = split_goal(obs["achieved_goal"])
+        offset = blocks[0] - gripper
+        if np.linalg.norm(offset) < 0.01:
+            return np.array([0.0, 0.0, 0.0, -1.0], dtype=np.float32), None
+        if np.linalg.norm(offset[:2]) > 0.005:
+            offset[2] += 0.05  # over the block first
+        return np.append(np.clip(10 * offset, -1, 1), 1.0).astype(np.float32), None

@@ -2,7 +2,7 @@
 
 import pytest
 
-from sb3_blocks.envs.wrappers import ScriptedTakeover
+from sb3_blocks.envs.wrappers import ReleaseTakeover, ScriptedTakeover
 from sb3_blocks.training.curriculum import Curriculum
 from sb3_blocks.training.env_wrappers import parse_wrappers
 from tests.training.helpers import (
@@ -31,8 +31,12 @@ def wrappers_of(env):
         (TAKEOVER, [(ScriptedTakeover, {})]),
         ({TAKEOVER: {"probability": 0.5}}, [(ScriptedTakeover, {"probability": 0.5})]),
         ([{TAKEOVER: None}, "gymnasium.wrappers.ClipAction"], None),
+        (
+            {"sb3_blocks.envs.wrappers.ReleaseTakeover": {"probability": 1.0, "max_releases": 3}},
+            [(ReleaseTakeover, {"probability": 1.0, "max_releases": 3})],
+        ),
     ],
-    ids=["none", "a path", "a path with keywords", "a list"],
+    ids=["none", "a path", "a path with keywords", "a list", "the release"],
 )
 def test_the_formats_rl_zoo3_reads(spec, expected):
     parsed = parse_wrappers(spec)
