@@ -4,7 +4,9 @@ training loop: env steps per second of the shipped training setup with and witho
 
 The model is ``bench_train_loop.py``'s ``graph`` variant (:class:`~sb3_blocks.models.GraphSAC`
 with ``hyperparams/sac.yml``'s entry for the ``N``-block stack-False env: batch 256, one
-gradient step per env step).  It first collects ``learning_starts`` random steps (untimed);
+gradient step per env step).  It first collects ``learning_starts`` random steps and learns
+``--warmup`` env steps (untimed: a process's first gradient steps pay one-time costs such as
+the attention kernels' compilation, which would otherwise land in ``plain``'s first timing);
 then ``plain`` (``learn(steps)``) and ``ema`` (the same with a callback that folds the
 weights into the average after every env step, as :class:`~sb3_blocks.training.curriculum.CurriculumCallback`
 does) are timed in turns, ``--repeats`` times, on the same model (the average changes
@@ -56,10 +58,11 @@ def main(argv: List[str] | None = None) -> Dict[str, float]:
     parser.add_argument("--steps", type=int, default=500, help="env steps per timing (default: 500)")
     parser.add_argument("--repeats", type=int, default=3, help="timings of each variant, in turns (default: 3)")
     parser.add_argument("--horizon", type=float, default=15_000, help="ema_horizon, env steps (default: 15000)")
+    parser.add_argument("--warmup", type=int, default=50, help="untimed learning steps first (default: 50)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
-    model = make_model("graph", args.n_blocks, args.seed)
+    model = make_model("graph", args.n_blocks, args.seed, args.warmup)
     ema = PolicyEMA(model.policy, args.horizon)
     rates: Dict[str, List[float]] = {"plain": [], "ema": []}
     for _ in range(args.repeats):

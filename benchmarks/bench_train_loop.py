@@ -12,8 +12,11 @@ size) the script builds, from ``hyperparams/sac.yml``'s entry for the env (the s
 * ``mlp``: SB3's ``SAC`` with ``MultiInputPolicy`` ``net_arch=[256, 256, 256]``, the rest of
   the entry unchanged: the baseline.
 
-Each model first collects ``learning_starts`` random steps (untimed), then learns
-``--steps`` env steps (each with its gradient step) per timing; the variants are timed in
+Each model first collects ``learning_starts`` random steps and then learns ``--warmup`` env
+steps (both untimed: the first gradient steps and policy calls of a process pay one-time
+costs, numba's compilation of the attention kernels among them, ~10 s, which would otherwise
+land in the first variant's first timing), then learns ``--steps`` env steps (each with its
+gradient step) per timing; the variants are timed in
 turns, ``--repeats`` times, and the median is reported with the rate against ``mlp``
 (``variant steps/s / mlp steps/s``).  No evaluation and no checkpoints (the CLI adds an
 evaluation of 100 episodes every 10k steps, ~5% at N = 2, BENCHMARKS.md).
@@ -57,8 +60,9 @@ def env_id(n_blocks: int) -> str:
     )
 
 
-def make_model(name: str, n_blocks: int, seed: int) -> BaseAlgorithm:
-    """The variant's model on the ``n_blocks`` env, with ``hyperparams/sac.yml``'s entry."""
+def make_model(name: str, n_blocks: int, seed: int, warmup: int = 0) -> BaseAlgorithm:
+    """The variant's model on the ``n_blocks`` env, with ``hyperparams/sac.yml``'s entry, after
+    its ``learning_starts`` random steps and ``warmup`` learning steps (all untimed)."""
     if name not in VARIANTS:
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     ident = env_id(n_blocks)
@@ -76,6 +80,8 @@ def make_model(name: str, n_blocks: int, seed: int) -> BaseAlgorithm:
     model = algo(policy, env, seed=seed, device="cpu", **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))
     model.learn(model.learning_starts, reset_num_timesteps=False)  # the random warm-up, untimed
+    if warmup > 0:  # one-time costs (kernel compilation, first allocations) out of the timings
+        model.learn(warmup, reset_num_timesteps=False)
     return model
 
 
@@ -92,6 +98,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=1000, help="env steps per timing")
     parser.add_argument("--repeats", type=int, default=3, help="timings per variant (median reported)")
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, from {', '.join(VARIANTS)}")
+    parser.add_argument(
+        "--warmup", type=int, default=50, help="untimed learning steps per variant before the timings (0: none)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -100,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     variants = [v for v in args.variants.split(",") if v]
     rows = []
     for n_blocks in args.n_blocks:
-        models = {name: make_model(name, n_blocks, args.seed) for name in variants}
+        models = {name: make_model(name, n_blocks, args.seed, args.warmup) for name in variants}
         rates: Dict[str, List[float]] = {name: [] for name in variants}
         for _ in range(args.repeats):
             for name, model in models.items():
@@ -111,7 +120,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     print(
         f"\ntorch {torch.__version__}, {torch.get_num_threads()} thread(s); env steps per second of learn() "
-        f"(median of {args.repeats} x {args.steps} steps, variants in turns, after learning_starts); "
+        f"(median of {args.repeats} x {args.steps} steps, variants in turns, after learning_starts and "
+        f"{args.warmup} untimed steps); "
         "rate = variant / mlp\n"
     )
     others = [v for v in variants if v != "mlp"] if "mlp" in variants else []
