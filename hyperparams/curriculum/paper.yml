@@ -78,8 +78,26 @@
 # level.  From P2V3H's checkpoint at gamma 0.98 instead of sac.yml's 0.95 (P2V3G, twentieth
 # session): 0.23-0.35 of the same 100 starts over 131k env steps, the best 3-block run, but
 # one run and not passed, and its switch came with 5,000 critic-only updates, which a stage
-# change does not give.  A stage can now set it (hyperparams: {gamma: 0.98}); stage 6
-# stays P2V3T's until a 3-block run passes.
+# change does not give.  A stage can now set it (hyperparams: {gamma: 0.98}).
+# Stage 6 is now the stage of the best-measured 3-block line (thirtieth session; it was
+# P2V3T's, above), not a passed one: run P2V3GMX (twenty-fifth session), whose checkpoints'
+# mean (benchmarks/results/three_block_mix_averaged) builds 3-block towers in 0.56 of 300
+# fresh standard starts and 2-block towers in 0.90 of 100, where P2V3T's stage got 0.17 of
+# 100.  What it adds to P2V3T's, each measured in BENCHMARKS.md's twentieth to twenty-fifth
+# sessions: gamma 0.98 (0.95 makes letting go of a placed block to fetch the next worth
+# 1.5-4 of a Q of ~-20); 2-block episodes in the mix (2to3Blocks, padded to 3 slots: the
+# 3-block-only control lost the 2-block skill and fell to 0.20-0.26); partial stacks in
+# 6/10 (p_start_at_goal 0.6) and, among the partial starts, the top placed block in the
+# fingers in half (p_start_holding_top) or the open gripper above the tower in half
+# (p_start_above_tower), where the policies held on or hovered; held_penalty 0.5 (a held
+# tower level counts half misplaced while the tower is unfinished: failures with a block
+# held 0.26 -> 0.10).  Its figures are of a moving average of the weights (train
+# --ema-horizon 15000; this file sets no ema_horizon, so the earlier stages evaluate the
+# weights as they passed).  The line came through branches (P2V3T -> P2V3S -> P2V3H ->
+# P2V3G -> P2V3GP -> P2V3GU5 -> P2V3GAT -> P2V3GMX), not this stage from stage 5.  Since
+# held_penalty reads each transition's info, sb3_blocks.train stores infos in the replay
+# buffer (copy_info_dict) from the run's first step on, the first stage's too (a larger
+# checkpoint; the relabelled rewards of the earlier stages do not change).
 # Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
@@ -113,12 +131,12 @@ stages:
     eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     eval_env_kwargs: {max_blocks: 3}
     hyperparams: {learning_rate: 0.0003}
-  - name: 3 blocks, stack True, standard starts in 3/4
-    env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
-    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.25, gripper_away: false, supported_only: true, help_next_block: true}
+  - name: 2 or 3 blocks, stack True, block 0 at its goal in 3/10, top placed block held in half
+    env: FetchBlockConstruction_2to3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    env_kwargs: {max_blocks: 3, p_start_at_goal: 0.6, p_start_holding_top: 0.5, gripper_away: false, supported_only: true, help_next_block: true, held_penalty: 0.5, p_start_above_tower: 0.5}
     eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     eval_env_kwargs: {max_blocks: 3}
-    hyperparams: {learning_rate: 0.0003}
+    hyperparams: {learning_rate: 0.0003, gamma: 0.98}
   - name: 4 blocks, stack False, standard starts in 3/4
     env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
     env_kwargs: {max_blocks: 4, p_start_at_goal: 0.25, gripper_away: false, help_next_block: true}
