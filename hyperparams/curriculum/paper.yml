@@ -60,13 +60,14 @@
 # run (P1 -> P1F at 100k of stage 2 -> P1FS at 156.5k -> P1FS2 at 60k of stage 3 at
 # p_start_at_goal 0.25 -> P1FS2L from 100k, at 3e-4 from there; before that stage 3 ran at
 # 1e-3; stage 4 ran as P2B5, from the 2-block model).  Stages 5-8 (3 and 4 blocks, stack
-# False then stack True, as seed 000 goes on) keep the standard start in three quarters and
-# learning rate 3e-4.  No run has passed stage 5 or 6: from models/two_block_stack on an
-# empty buffer (sixteenth session), stage 5 stayed at 0.00-0.02 over 40k env steps
-# (P1FS2L3), and stage 6 at 0.00-0.04 over 60k, having lost the grasp from the table
-# (P1FS2L3T); in one run the buffer carries into them, which is
-# how the 2-block stage kept the first stage's skill.  With a carried 2-block buffer (run
-# P2B3, seventeenth session: a 1-to-3-block stage with partial stacks before stage 6, as
+# False then stack True, as seed 000 goes on) were written with the standard start in three
+# quarters and learning rate 3e-4; stage 6 has since become the best 3-block line's
+# (below).  No run has passed stage 5 or 6: from models/two_block_stack on an empty buffer
+# (sixteenth session), stage 5 stayed at 0.00-0.02 over 40k env steps (P1FS2L3), and
+# stage 6 at 0.00-0.04 over 60k, having lost the grasp from the table (P1FS2L3T); in
+# one run the buffer carries into them, which is how the 2-block stage kept the first
+# stage's skill.  With a carried 2-block buffer (run P2B3, seventeenth session: a
+# 1-to-3-block stage with partial stacks before stage 6, as
 # stage 2 is before stage 3) the grasp stays and 3-block towers begin (0.04-0.15); it has
 # not passed.  Straight into stage 6 from models/two_block_stack_v2 with its buffer (run
 # P2V3T, eighteenth and nineteenth sessions): 0.17 of 100 fresh standard starts at 200k
