@@ -132,6 +132,25 @@ def plot_runs(run_dirs: Sequence[str], output: str, window: int = 50, title: Opt
     return output
 
 
+#: Line styles and markers that :func:`series_style` cycles through after the ten colours.
+_LINESTYLES = ("-", "--", ":", "-.")
+_MARKERS = ("o", "s", "^", "D")
+
+
+def series_style(index: int) -> Dict[str, str]:
+    """Colour, line style and marker of the ``index``-th line of a plot: matplotlib's ten
+    default colours, then the same colours with the next line style and marker, so that up
+    to 40 lines differ from each other (a plot of eleven models once drew two in one style).
+
+    :param index: the line's position, from 0
+    :return: ``color``, ``linestyle`` and ``marker`` keyword arguments
+    """
+    if index < 0:
+        raise ValueError(f"a line's index is 0 or more, got {index}")
+    cycle = (index // 10) % len(_LINESTYLES)
+    return {"color": f"C{index % 10}", "linestyle": _LINESTYLES[cycle], "marker": _MARKERS[cycle]}
+
+
 def plot_generalisation(models: Mapping[str, Sequence[Dict[str, Any]]], output: str, title: str = "") -> str:
     """Success against N, one panel per ``Stackonly`` value, one line per model.
 
@@ -146,7 +165,8 @@ def plot_generalisation(models: Mapping[str, Sequence[Dict[str, Any]]], output: 
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
-    for label, rows in models.items():
+    for index, (label, rows) in enumerate(models.items()):
+        style = series_style(index)
         for ax, stack in zip(axes, (False, True)):
             points = sorted(
                 (parse_env_id(r["env"]).n_blocks, r["success_rate"], r["success_std"])
@@ -155,7 +175,7 @@ def plot_generalisation(models: Mapping[str, Sequence[Dict[str, Any]]], output: 
             )
             if points:
                 n, mean, std = (np.array(v, dtype=float) for v in zip(*points))
-                ax.errorbar(n, mean, yerr=std, marker="o", ms=4, capsize=3, label=label)
+                ax.errorbar(n, mean, yerr=std, ms=4, capsize=3, label=label, **style)
     for ax, stack in zip(axes, (False, True)):
         ax.set_title(f"single tower, stack {stack}", fontsize=9)
         ax.set_xlabel("blocks (N)")

@@ -19,7 +19,7 @@ from sb3_blocks.evaluation import (
     policy_for,
     run_episodes,
 )
-from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_generalisation, plot_runs
+from sb3_blocks.evaluation.media import attention_maps, plot_attention, plot_generalisation, plot_runs, series_style
 from sb3_blocks.evaluation.suite import curve_table
 from sb3_blocks.models import GraphSACPolicy
 from sb3_blocks.plot import main as plot_main
@@ -131,6 +131,15 @@ def test_plot_generalisation_draws_several_models(tmp_path):
     ]
     path = plot_generalisation({"a": rows, "b": rows[:3]}, str(tmp_path / "g.png"), title="t")
     assert imageio.imread(path).std() > 10
+
+
+def test_series_styles_differ_for_forty_lines():
+    styles = [tuple(sorted(series_style(i).items())) for i in range(40)]
+    assert len(set(styles)) == 40, "two of the first 40 lines of a plot share colour, line style and marker"
+    assert series_style(0) == {"color": "C0", "linestyle": "-", "marker": "o"}
+    assert series_style(10) == {"color": "C0", "linestyle": "--", "marker": "s"}
+    with pytest.raises(ValueError, match="0 or more"):
+        series_style(-1)
 
 
 def test_env_kwargs_reach_every_evaluation_env(graph_model_path, tmp_path, capsys):
