@@ -61,7 +61,13 @@ def _mean_of(paths: Sequence[PathLike], models: Sequence[BaseAlgorithm]) -> Base
     """A new copy of ``models[0]`` (reloaded from ``paths[0]``) holding the mean of the
     models' float tensors; the models themselves are left as they are."""
     first, reference = models[0], models[0].policy.state_dict()
-    total = {name: tensor.double() for name, tensor in reference.items() if torch.is_floating_point(tensor)}
+    # a copy of each (``.double()`` of a float64 tensor, e.g. a normaliser's statistics, is the
+    # tensor itself, and the sums below would run in the first model's own storage)
+    total = {
+        name: tensor.to(torch.float64, copy=True)
+        for name, tensor in reference.items()
+        if torch.is_floating_point(tensor)
+    }
     for path, model in zip(paths[1:], models[1:]):
         if type(model) is not type(first) or type(model.policy) is not type(first.policy):
             raise EvaluationError(

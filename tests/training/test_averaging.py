@@ -173,6 +173,35 @@ def test_greedy_soup_ranks_then_keeps_only_the_ingredients_that_do_not_lower_the
         greedy_soup(paths, score, start=3)
 
 
+def test_averaging_leaves_the_models_averaged_as_they_were_float64_statistics_included(tmp_path):
+    # a graph policy's input normaliser keeps float64 statistics; a soup is averaged many
+    # times from the same loaded models, so one average must not change them
+    from tests.models.helpers import TINY, _her_model
+
+    kwargs = {**TINY, "features_extractor_kwargs": {**TINY["features_extractor_kwargs"], "normalize_input": True}}
+    paths = []
+    for k in range(2):
+        model = _her_model(seed=k, policy_kwargs=kwargs)
+        with torch.no_grad():
+            model.policy.actor.features_extractor.graph.normalizer.running_mean.fill_(float(k + 1))
+        model.save(tmp_path / f"g{k}.zip")
+        paths.append(tmp_path / f"g{k}.zip")
+    name = "actor.features_extractor.graph.normalizer.running_mean"
+    models = [load_model(str(path)) for path in paths]
+    assert models[0].policy.state_dict()[name].dtype == torch.float64
+    values = []
+
+    def score(model):
+        values.append(float(model.policy.state_dict()[name].mean()))
+        return values[-1]
+
+    soup, steps = greedy_soup(paths, score, keep_order=True)
+    assert values == pytest.approx([1.0, 1.5]) and [step.kept for step in steps] == [True, True]
+    assert float(soup.policy.state_dict()[name].mean()) == pytest.approx(1.5)
+    first = average_models(paths).policy.state_dict()[name]
+    torch.testing.assert_close(average_models(paths).policy.state_dict()[name], first, rtol=0, atol=0)
+
+
 def test_success_scorer_plays_the_same_seeded_episodes_for_every_model(tmp_path):
     path, model = _saved(tmp_path, "s", 0)
     score = success_scorer(ENV1, 3, seed=7)
