@@ -99,7 +99,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         def report(step: SoupStep) -> None:
             own = "" if step.own_score is None else f" alone {step.own_score:.3f},"
             verdict = "kept" if step.kept else "left out"
-            print(f"[sb3_blocks.average]{own} soup {step.score:.3f} ({step.members} in): {verdict} {step.path}")
+            print(
+                f"[sb3_blocks.average]{own} soup {step.score:.3f} ({step.members} in): {verdict} {step.path}",
+                flush=True,
+            )
 
         soup, steps = greedy_soup(paths, score, args.keep_order, args.device, on_step=report, start=args.start)
     except (EvaluationError, ConfigError) as error:

@@ -133,6 +133,36 @@ def parser() -> argparse.ArgumentParser:
         "and ema_model.zip hold it (default: the curriculum's ema_horizon, else off)",
     )
     p.add_argument(
+        "--population",
+        nargs="+",
+        default=[],
+        metavar="RUN_DIR",
+        help="the folders of runs trained side by side with this one (each started with the others'): every "
+        "--population-every steps this run pulls its weights toward the mean of its own and their newest "
+        "checkpoints' (kept on --resume)",
+    )
+    p.add_argument(
+        "--population-every",
+        type=int,
+        default=10_000,
+        metavar="STEPS",
+        help="env steps between pulls, a multiple of --save-freq (default: 10000)",
+    )
+    p.add_argument(
+        "--population-weight",
+        type=float,
+        default=0.5,
+        metavar="W",
+        help="the share of the way to the population's mean each pull goes, in (0, 1] (default: 0.5)",
+    )
+    p.add_argument(
+        "--population-wait",
+        type=float,
+        default=600.0,
+        metavar="SECONDS",
+        help="how long a pull waits for the other runs to reach its step (default: 600)",
+    )
+    p.add_argument(
         "--verbose", type=int, default=1, help="0 quiet, 1 progress and status lines (default), 2 also SB3's output"
     )
     p.add_argument(

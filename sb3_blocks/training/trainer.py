@@ -62,6 +62,7 @@ from sb3_blocks.training.curriculum import STAGE_HYPERPARAMS, Curriculum, Curric
 from sb3_blocks.training.ema import PolicyEMA
 from sb3_blocks.training.env_wrappers import wrapper_class
 from sb3_blocks.training.logs import run_logger
+from sb3_blocks.training.population import PopulationAveraging
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 from sb3_blocks.training.slots import widen_buffer, widening_problem
 from sb3_blocks.training.warm_start import (
@@ -131,6 +132,12 @@ class TrainArgs:
         the weights that evaluations judge; :mod:`sb3_blocks.training.ema`) for this run, a new
         or a resumed one (later resumes keep it); default: the curriculum's, or on resume the
         run's last one
+    :param population: the folders of runs trained side by side with this one, toward whose
+        mean it pulls its weights (:mod:`sb3_blocks.training.population`); empty: none.  Kept
+        in the run's checkpoints: a resumed run goes on with them unless given others
+    :param population_every: env steps between pulls: a multiple of ``save_freq``
+    :param population_weight: the share of the way to the mean each pull goes, in (0, 1]
+    :param population_wait: seconds a pull waits for the other runs to reach its step
     :param verbose: 0 quiet, 1 progress lines (events and a status line every
         ``progress_interval`` seconds), 2 also SB3's own output
     """
@@ -160,6 +167,10 @@ class TrainArgs:
     start_stage: int = 0
     save_video: bool = False
     ema_horizon: Optional[float] = None
+    population: List[str] = dataclasses.field(default_factory=list)
+    population_every: int = 10_000
+    population_weight: float = 0.5
+    population_wait: float = 600.0
     verbose: int = 1
 
 
@@ -282,7 +293,23 @@ class Trainer:
             "best": self.best,
             # a horizon given on resume (--ema-horizon) is not in config.yml: the next resume reads it here
             "ema_horizon": None if self.ema is None else self.ema.horizon,
+            "population": self._population_settings(),
         }
+
+    def _population_settings(self) -> Optional[Dict[str, Any]]:
+        if not self.args.population:
+            return None
+        return {
+            "runs": [str(run) for run in self.args.population],
+            "every": self.args.population_every,
+            "weight": self.args.population_weight,
+            "wait": self.args.population_wait,
+        }
+
+    def population_callback(self) -> Optional[PopulationAveraging]:
+        """The callback that pulls the weights toward the population's (``population``), else
+        None (see :func:`check_population`)."""
+        return population_averaging(self.args, self.run_dir)
 
     def save_checkpoint(self, force: bool = True) -> Optional[Path]:
         """Write a checkpoint (unless ``force`` is False and one exists for this step)."""
@@ -530,9 +557,16 @@ class Trainer:
         if buffer is not None and buffer.size() > 0:
             self._log(f"replay buffer holds {buffer.size()} transitions")
         status = self.status_callback()
+        population = self.population_callback()
+        if population is not None:
+            self._log(
+                f"population averaging with {', '.join(map(str, population.runs))} every {population.every} steps, "
+                f"weight {population.weight:g}"
+            )
+        extra: List[BaseCallback] = [callback for callback in (population, status) if callback is not None]
         try:
             with self._sigterm_as_interrupt():
-                self._train_stages(status)
+                self._train_stages(extra)
             self.save_checkpoint(force=False)
             self._save_model(self.run_dir / "model.zip")
             if self.ema is not None:
@@ -565,13 +599,14 @@ class Trainer:
         finally:
             signal.signal(signal.SIGTERM, previous)
 
-    def _train_stages(self, status: Optional[BaseCallback]) -> None:
+    def _train_stages(self, extra: List[BaseCallback]) -> None:
         """Train stage after stage until the budget ends, the curriculum ends, a callback stops
-        the run or it is interrupted."""
+        the run or it is interrupted; ``extra`` callbacks run after the stage's (which writes
+        the checkpoints) at every step."""
         while self.model.num_timesteps < self.total_timesteps:
             remaining = self.total_timesteps - self.model.num_timesteps
             callback = self.stage_callback()
-            callbacks: BaseCallback = callback if status is None else CallbackList([callback, status])
+            callbacks: BaseCallback = CallbackList([callback, *extra]) if extra else callback
             try:
                 self.model.learn(
                     remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=self.args.progress
@@ -586,6 +621,34 @@ class Trainer:
             self.stage_ended_by = callback.ended_by
             if not callback.advance or not self._advance():
                 break
+
+
+def population_averaging(args: TrainArgs, run_dir: Optional[Path] = None) -> Optional[PopulationAveraging]:
+    """The callback of ``args.population`` (:mod:`sb3_blocks.training.population`), else None.
+
+    :param run_dir: the run's own folder, left out of the population
+    :raises ConfigError: when it cannot work: no checkpoints (``save_freq`` 0), ``every`` not
+        a multiple of ``save_freq``, or a bad ``every``, ``weight`` or ``wait``
+    """
+    if not args.population:
+        return None
+    every, save_freq = args.population_every, args.save_freq
+    if save_freq < 1 or every % save_freq:
+        raise ConfigError(
+            f"--population-every ({every}) must be a multiple of --save-freq ({save_freq}): the runs "
+            "average each other's checkpoints"
+        )
+    try:
+        return PopulationAveraging(
+            args.population,
+            every=every,
+            weight=args.population_weight,
+            wait=args.population_wait,
+            own_dir=run_dir,
+            verbose=args.verbose,
+        )
+    except ValueError as error:
+        raise ConfigError(str(error)) from error
 
 
 def _split_hyperparams(args: TrainArgs, entry: Dict[str, Any], algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:
@@ -725,6 +788,7 @@ def start(args: TrainArgs) -> Trainer:
     if args.algo not in algos:
         raise ConfigError(f"unknown algo {args.algo!r}; valid: {', '.join(sorted(algos))}")
     algo_class = algos[args.algo]
+    population_averaging(args)  # its settings are checked before anything is made
     conf_file = config_file(args.conf_file, f"{args.algo}.yml")
     data = load_file(conf_file)
     stages = (
@@ -864,6 +928,16 @@ def resume(args: TrainArgs) -> Trainer:
         save_freq=config["save_freq"],
         keep_checkpoints=config["keep_checkpoints"],
     )
+    population = state.get("population")
+    if population and not args.population:  # the run's population goes on (--population gives another)
+        trainer_args = dataclasses.replace(
+            trainer_args,
+            population=list(population["runs"]),
+            population_every=population["every"],
+            population_weight=population["weight"],
+            population_wait=population["wait"],
+        )
+    population_averaging(trainer_args, run_dir)
     manifest = ckpt.read_manifest(path, verify=False)
     total = state["total_timesteps"] if args.n_timesteps is None else manifest["num_timesteps"] + args.n_timesteps
     trainer = Trainer(trainer_args, run_dir, algo_class, resolved, curriculum, config["n_envs"], total, state)
