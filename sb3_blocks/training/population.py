@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
@@ -61,7 +61,8 @@ class PopulationAveraging(BaseCallback):
     ``every`` env steps (see the module docstring).
 
     Put it after the callback that writes the run's checkpoints, so that a checkpoint at a
-    pull's step holds the weights from before the pull (what the other runs average with).
+    pull's step holds the weights from before the pull (what the other runs average with);
+    a run whose checkpoints do not fall on the pull's step writes one (``before_pull``).
 
     :param runs: the other runs' folders (each ``.../sac/NAME_1``); this run's own is skipped
     :param every: env steps between pulls (>= 1), at the multiples of ``every``: a multiple of
@@ -72,6 +73,10 @@ class PopulationAveraging(BaseCallback):
         ``poll`` seconds; then it averages with what there is.  0: no wait
     :param own_dir: this run's folder, left out of ``runs`` when listed there
     :param poll: seconds between looks while waiting
+    :param before_pull: called at each pull before anything is read, e.g. to write this run's
+        checkpoint of the step when its schedule has not (a resumed run's checkpoints fall
+        ``save_freq`` after its resume step, not on the multiples), so that the others, waiting
+        for it, find it
     :param verbose: 1 prints one line per pull
     :raises ValueError: for no other run, ``every`` < 1, ``weight`` outside (0, 1] or a
         negative ``wait``
@@ -85,6 +90,7 @@ class PopulationAveraging(BaseCallback):
         wait: float = 0.0,
         own_dir: Optional[PathLike] = None,
         poll: float = 5.0,
+        before_pull: Optional[Callable[[], Any]] = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -102,6 +108,7 @@ class PopulationAveraging(BaseCallback):
         self.weight = float(weight)
         self.wait = float(wait)
         self.poll = poll
+        self.before_pull = before_pull
         #: The step of the last pull, or of the training start before the first.
         self.last_pull: Optional[int] = None
 
@@ -128,6 +135,8 @@ class PopulationAveraging(BaseCallback):
     def pull(self) -> int:
         """Average now; the number of other runs averaged with (0: none had a checkpoint)."""
         self.last_pull = step = int(self.model.num_timesteps)  # (self.num_timesteps is set by on_step only)
+        if self.before_pull is not None:
+            self.before_pull()
         state = self.model.policy.state_dict()
         names = [name for name, tensor in state.items() if torch.is_floating_point(tensor)]
         total = {name: state[name].to(torch.float64, copy=True) for name in names}

@@ -28,7 +28,7 @@ import signal
 import threading
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Tuple, Type, cast
+from typing import Any, Callable, Dict, Iterator, List, Optional, Tuple, Type, cast
 
 import gymnasium as gym
 import yaml
@@ -309,7 +309,7 @@ class Trainer:
     def population_callback(self) -> Optional[PopulationAveraging]:
         """The callback that pulls the weights toward the population's (``population``), else
         None (see :func:`check_population`)."""
-        return population_averaging(self.args, self.run_dir)
+        return population_averaging(self.args, self.run_dir, before_pull=lambda: self.save_checkpoint(force=False))
 
     def save_checkpoint(self, force: bool = True) -> Optional[Path]:
         """Write a checkpoint (unless ``force`` is False and one exists for this step)."""
@@ -623,10 +623,13 @@ class Trainer:
                 break
 
 
-def population_averaging(args: TrainArgs, run_dir: Optional[Path] = None) -> Optional[PopulationAveraging]:
+def population_averaging(
+    args: TrainArgs, run_dir: Optional[Path] = None, before_pull: Optional[Callable[[], Any]] = None
+) -> Optional[PopulationAveraging]:
     """The callback of ``args.population`` (:mod:`sb3_blocks.training.population`), else None.
 
     :param run_dir: the run's own folder, left out of the population
+    :param before_pull: see :class:`~sb3_blocks.training.population.PopulationAveraging`
     :raises ConfigError: when it cannot work: no checkpoints (``save_freq`` 0), ``every`` not
         a multiple of ``save_freq``, or a bad ``every``, ``weight`` or ``wait``
     """
@@ -645,6 +648,7 @@ def population_averaging(args: TrainArgs, run_dir: Optional[Path] = None) -> Opt
             weight=args.population_weight,
             wait=args.population_wait,
             own_dir=run_dir,
+            before_pull=before_pull,
             verbose=args.verbose,
         )
     except ValueError as error:

@@ -211,3 +211,15 @@ def test_population_flags_that_cannot_work_are_one_line_errors(tmp_path, capsys)
     with pytest.raises(ConfigError, match="must be a multiple of --save-freq"):
         start(tiny_args(tmp_path, env=ENV1, population=[run], save_freq=0))
     assert not (tmp_path / "logs").exists()
+
+
+def test_before_pull_runs_first_so_a_run_off_the_checkpoint_schedule_can_write_its_own(tmp_path, monkeypatch):
+    other = _run_with_checkpoint(tmp_path / "b", _model(1, steps=100))
+    events = []
+    real = population_module.newest_weights
+    monkeypatch.setattr(population_module, "newest_weights", lambda run: events.append("read") or real(run))
+    own = _model(0, steps=30)
+    callback = _callback(own, [other], every=100, before_pull=lambda: events.append("save"))
+    for step in (99, 100, 101, 200):
+        _step_to(callback, own, step)
+    assert events == ["save", "read", "save", "read"]
