@@ -25,6 +25,10 @@ episodes in which
 * ``hover``: ``stuck0``, and the gripper stays more than 10 cm from every other block over
   those steps (block 0 placed, then the gripper kept clear of the blocks still to place),
 * ``success``: every block is at its goal at the last step,
+* ``crowded``: at the start a block lies within ``crowded_radius`` (7 cm) in x and y of the
+  table goal of another block not at its goal (e.g. block 2 on the tower's base: the layouts
+  the env's ``p_start_crowded`` draws), and ``success_crowded`` / ``success_clear``: the
+  success share among those starts and among the others (``nan`` where there are none),
 
 the mean number of blocks at their own goals at the last step (``placed``), and the mean
 closest and final distance of the gripper to block 0 (metres)::
@@ -51,7 +55,8 @@ import numpy as np
 import torch
 
 import sb3_blocks  # noqa: F401  (registers the envs)
-from sb3_blocks.envs.goals import BLOCK_SIZE
+from sb3_blocks.envs.construction import CROWDED_RADIUS
+from sb3_blocks.envs.goals import BLOCK_SIZE, crowds_a_table_goal
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.rewards import DISTANCE_THRESHOLD, split_goal
 from sb3_blocks.evaluation.suite import load_model, policy_for
@@ -100,6 +105,8 @@ def placement(
         blocks = split_goal(obs["achieved_goal"])[0][:n]
         rest = env.unwrapped.height_offset
         start0 = float(np.linalg.norm(blocks[0] - goals[0]) < DISTANCE_THRESHOLD)
+        misplaced = np.flatnonzero(np.linalg.norm(blocks - goals, axis=-1) >= DISTANCE_THRESHOLD)
+        crowded = crowds_a_table_goal(goals, rest, blocks, range(n), misplaced.tolist(), CROWDED_RADIUS)
         ever0, lift0, closest, first = 0.0, 0.0, np.inf, -1
         alone0: List[bool] = []  # per step: block 0 alone at its goal
         away: List[bool] = []  # per step: the gripper more than AWAY from every other block
@@ -135,12 +142,16 @@ def placement(
         rows.append(
             [start0, ever0, float(at_goal[0]), end1, lift0, float(first == 0), swapped, float(at_goal.sum())]
             + [closest, final, held, held * (1.0 - success), held_at_goal, held_at_goal * centred]
-            + [stuck0, hover, success]
+            + [stuck0, hover, success, float(crowded)]
         )
     names = ["start0", "ever0", "end0", "end1", "lift0", "first0", "swapped", "placed"]
     names += ["closest_gripper_to_block0", "final_gripper_to_block0", "held_end", "failed_held"]
     names += ["held_at_goal", "held_centred", "stuck0", "hover"]
-    return dict(zip(names + ["success"], np.mean(rows, axis=0).tolist()))
+    table = np.asarray(rows)
+    result = dict(zip(names + ["success", "crowded"], table.mean(axis=0).tolist()))
+    for name, where in (("success_crowded", table[:, -1] == 1), ("success_clear", table[:, -1] == 0)):
+        result[name] = float(table[where, -2].mean()) if where.any() else float("nan")
+    return result
 
 
 def main(argv: Optional[List[str]] = None) -> None:

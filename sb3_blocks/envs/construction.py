@@ -25,6 +25,14 @@ ABOVE_XY = 0.05
 #: ``p_start_above_tower``: range of the gripper's height above the top placed block's centre
 #: (metres): where 3-block policies hover after placing block 0 (BENCHMARKS.md, twenty-fourth session).
 ABOVE_HEIGHT = (0.10, 0.25)
+#: ``p_start_crowded``: default distance (x, y, metres) within which a block crowds another
+#: block's table goal: below it a learned 3-block policy succeeds about half as often
+#: (BENCHMARKS.md, thirty-third session).
+CROWDED_RADIUS = 0.07
+#: ``crowded_radius``: the largest it may be set (metres).
+MAX_CROWDED_RADIUS = 0.30
+#: ``p_start_crowded``: layouts drawn before giving up and keeping the last one.
+CROWDED_TRIES = 1000
 
 
 def _probability(name: str, value: float) -> float:
@@ -32,6 +40,12 @@ def _probability(name: str, value: float) -> float:
     if not 0.0 <= value <= 1.0:
         raise ValueError(f"{name} must be a probability in [0, 1], got {value}")
     return value
+
+
+def _check_metres(name: str, value: Any, kind: str, high: float) -> None:
+    """Raise unless ``value`` is a number of metres in ``(0, high]``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= high:
+        raise ValueError(f"{name} must be {kind} in metres in (0, {high}], got {value!r}")
 
 
 def _block_range(n_blocks: Union[int, Sequence[int]]) -> Tuple[int, int]:
@@ -153,7 +167,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     above: the state just after a block is placed, before letting go of it);
     ``p_start_above_tower`` (with this probability, when some blocks start at their goals and
     no other gripper start was drawn, the gripper starts open 10-25 cm above the highest of
-    them: the state after letting go, before fetching the next block).
+    them: the state after letting go, before fetching the next block); ``p_start_crowded``
+    (with this probability the blocks on the table are redrawn, the same way, until one of
+    them lies within ``crowded_radius`` (7 cm) in x and y of the table goal of another block
+    not at its goal, e.g. block 2 on or beside the base of the tower: the standard start
+    conditioned on its hardest layouts; after 1,000 draws the last one is kept).
 
     **Episode End**
 
@@ -215,6 +233,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param near_block_height: ``p_start_near_block``'s largest height of the gripper above
         the block's centre, metres, in ``(0, 0.3]`` (default 0.10, just above it; 0.25 reaches
         where 3-block policies hover over a table block without descending)
+    :param p_start_crowded: probability that the table blocks are redrawn until one crowds
+        another block's table goal (see **Starting State**)
+    :param crowded_radius: ``p_start_crowded``'s distance, metres, in ``(0, 0.3]``
 
     **Version History**
 
@@ -225,8 +246,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       ``p_start_holding_top`` came last (issue 13); at 0 it draws no random number, so resets
       with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
       (issue 13, twenty-third session), ``release_bonus`` and ``p_start_above_tower``
-      (twenty-fourth), ``near_block_height`` and ``n_blocks_weights`` (twenty-sixth) change no
-      reward, start or seed at their defaults.
+      (twenty-fourth), ``near_block_height`` and ``n_blocks_weights`` (twenty-sixth),
+      ``p_start_crowded`` and ``crowded_radius`` (thirty-third) change no reward, start or
+      seed at their defaults.
     """
 
     def __init__(
@@ -256,6 +278,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         p_start_above_tower: float = 0.0,
         near_block_height: float = NEAR_HEIGHT,
         n_blocks_weights: Optional[Sequence[float]] = None,
+        p_start_crowded: float = 0.0,
+        crowded_radius: float = CROWDED_RADIUS,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -284,6 +308,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             p_start_above_tower,
             near_block_height,
             n_blocks_weights,
+            p_start_crowded,
+            crowded_radius,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -330,14 +356,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
                     f"{high} blocks can have placed must be < 1, so that a finished one pays most; "
                     f"use release_bonus < {1 / levels:.3g}"
                 )
-        if (
-            isinstance(near_block_height, bool)
-            or not isinstance(near_block_height, (int, float))
-            or not 0 < near_block_height <= MAX_NEAR_HEIGHT
-        ):
-            raise ValueError(
-                f"near_block_height must be a height in metres in (0, {MAX_NEAR_HEIGHT}], got {near_block_height!r}"
-            )
+        _check_metres("near_block_height", near_block_height, "a height", MAX_NEAR_HEIGHT)
+        _check_metres("crowded_radius", crowded_radius, "a distance", MAX_CROWDED_RADIUS)
         self.n_blocks_weights = _block_weights(n_blocks_weights, low, high)
         if not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
@@ -354,6 +374,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_near_block = _probability("p_start_near_block", p_start_near_block)
         self.p_start_holding_top = _probability("p_start_holding_top", p_start_holding_top)
         self.p_start_above_tower = _probability("p_start_above_tower", p_start_above_tower)
+        self.p_start_crowded = _probability("p_start_crowded", p_start_crowded)
+        self.crowded_radius = float(crowded_radius)
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
@@ -419,7 +441,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         if not holding_top and helped and self.p_start_in_gripper > 0 and rng.uniform() < self.p_start_in_gripper:
             in_gripper = helped[int(rng.integers(len(helped)))]
             free.remove(in_gripper)
-        xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=self.goal[self.blocks_at_goal])
+        xy = self._table_layout(free)
         positions = np.array([[x, y, self.height_offset] for x, y in xy]).reshape(-1, 3)
         self.set_block_poses(positions, free)
         self.block_near_gripper = None
@@ -437,6 +459,20 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             offset = np.r_[rng.uniform(-ABOVE_XY, ABOVE_XY, 2), rng.uniform(*ABOVE_HEIGHT)]
             self.move_gripper(self.goal[self._top_placed()] + offset)
         self.block_in_gripper = in_gripper
+
+    def _table_layout(self, free: List[int]) -> List[np.ndarray]:
+        """(x, y) of the ``free`` blocks on the table; with ``p_start_crowded``, redrawn until
+        one of them crowds the table goal of another block not at its goal."""
+        rng, occupied = self.np_random, self.goal[self.blocks_at_goal]
+        tries = CROWDED_TRIES if self.p_start_crowded > 0 and rng.uniform() < self.p_start_crowded else 1
+        targets = [i for i in range(self.n_active) if i not in self.blocks_at_goal]
+        for _ in range(tries):
+            xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=occupied)
+            if tries == 1 or goal_lib.crowds_a_table_goal(
+                self.goal, self.height_offset, np.asarray(xy).reshape(-1, 2), free, targets, self.crowded_radius
+            ):
+                break
+        return xy
 
     def _top_placed(self) -> int:
         """The highest of the blocks that start at their goals (the last index on a tie)."""

@@ -246,6 +246,26 @@ def choose_blocks_at_goal(rng: np.random.Generator, goals: np.ndarray, height_of
     return chosen
 
 
+def crowds_a_table_goal(
+    goals: np.ndarray,
+    height_offset: float,
+    positions: np.ndarray,
+    blocks: Sequence[int],
+    targets: Sequence[int],
+    radius: float,
+) -> bool:
+    """Whether one of ``blocks`` (at ``positions``, one row each) lies within ``radius``
+    (x, y) of the table goal of another block among ``targets``: a block in the way of a
+    block still to be placed on the table (e.g. block 2 on the base of a tower)."""
+    table = [i for i in targets if abs(goals[i, 2] - height_offset) < 1e-6]
+    return any(
+        np.linalg.norm(np.asarray(p)[:2] - goals[i, :2]) < radius
+        for j, p in zip(blocks, positions)
+        for i in table
+        if i != j
+    )
+
+
 def goals_inside(goals: np.ndarray, geometry: Geometry, margin: float = 1e-9) -> bool:
     """Whether every goal's (x, y) lies inside the sampling square."""
     centre = np.asarray(geometry.gripper_xy)

@@ -55,3 +55,20 @@ def test_a_failure_holding_block_0_at_its_goal_counts_as_held_at_goal_and_centre
     result = script.placement("unused.zip", SIMPLE2, 3, 30, {})
     for key in ("failed_held", "held_at_goal", "held_centred"):
         assert result[key] == held, f"expected {key}={held}, got {result[key]} ({result})"
+
+
+def test_crowded_starts_are_counted_apart(monkeypatch):
+    """``crowded`` reads the start layout: the env's crowded starts are crowded (but for a base
+    too close to the gripper to crowd), a tower's Simple case, whose only table goal is taken,
+    never is, and the success of an empty group is nan."""
+    script = load_script("placement_by_block")
+    monkeypatch.setattr(script, "load_model", lambda path: None)
+    monkeypatch.setattr(script, "policy_for", lambda model, space: StandStill())
+    env3 = "FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1"
+    result = script.placement("unused.zip", env3, 8, 0, {"p_start_crowded": 1.0})
+    assert result["crowded"] >= 0.75, f"crowded starts drawn, got crowded={result['crowded']}"
+    assert result["success_crowded"] == 0.0, f"standing still succeeds nowhere, got {result}"
+    assert result["success_clear"] == 0.0 or np.isnan(result["success_clear"]), result
+    simple = script.placement("unused.zip", SIMPLE2, 3, 30, {})
+    assert simple["crowded"] == 0.0, f"block 0 holds the only table goal, got crowded={simple['crowded']}"
+    assert np.isnan(simple["success_crowded"]) and simple["success_clear"] == 0.0, simple

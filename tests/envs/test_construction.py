@@ -123,6 +123,8 @@ def test_pickle_and_deepcopy_keep_every_argument():
         release_bonus=0.25,
         p_start_above_tower=0.5,
         near_block_height=0.25,
+        p_start_crowded=0.5,
+        crowded_radius=0.1,
     )
     names = [
         "n_blocks_range",
@@ -144,6 +146,8 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "release_bonus",
         "p_start_above_tower",
         "near_block_height",
+        "p_start_crowded",
+        "crowded_radius",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

@@ -337,3 +337,56 @@ def test_start_above_tower_puts_the_open_gripper_over_the_highest_placed_block()
         )
     with pytest.raises(ValueError, match="p_start_above_tower"):
         FetchBlockConstructionEnv(n_blocks=3, p_start_above_tower=1.5)
+
+
+def test_crowds_a_table_goal_reads_only_other_blocks_table_goals():
+    goals = np.array([[1.3, 0.7, 0.42], [1.3, 0.7, 0.47], [1.1, 0.6, 0.42]])
+    near_base = np.array([[1.34, 0.7]])
+    assert G.crowds_a_table_goal(goals, 0.42, near_base, [1], [0, 1, 2], 0.05)
+    assert not G.crowds_a_table_goal(goals, 0.42, near_base, [1], [0, 1, 2], 0.03)  # farther than the radius
+    assert not G.crowds_a_table_goal(goals, 0.42, near_base, [0], [0, 1, 2], 0.05)  # a block's own goal
+    assert not G.crowds_a_table_goal(goals, 0.42, near_base, [2], [1, 2], 0.05)  # block 0 at its goal already
+    # block 1's goal is in the air: standing under it crowds nothing
+    assert not G.crowds_a_table_goal(goals[[1, 2]], 0.42, near_base, [1], [0, 1], 0.05)
+
+
+def test_crowded_start_draws_the_standard_layouts_with_a_block_on_anothers_base():
+    def min_distance_to_base(env, seed):
+        obs, _ = env.reset(seed=seed)
+        blocks = obs["observation"][10:].reshape(-1, 15)[:, :3]
+        return float(np.linalg.norm(blocks[1:, :2] - env.goal[0, :2], axis=1).min()), blocks
+
+    crowded = FetchBlockConstructionEnv(n_blocks=3, stack_only=True, reward_type="Incremental", p_start_crowded=1.0)
+    plain = FetchBlockConstructionEnv(n_blocks=3, stack_only=True, reward_type="Incremental")
+    distances, reachable = [], []
+    for seed in range(40):
+        distances.append(min_distance_to_base(crowded, seed)[0])
+        # blocks start >= 10 cm from the gripper: a base within 3 cm of it cannot be crowded
+        gap = np.linalg.norm(crowded.goal[0, :2] - np.asarray(crowded.geometry.gripper_xy))
+        reachable.append(gap > crowded.geometry.min_gripper_distance - crowded.crowded_radius + 0.005)
+    distances = np.array(distances)
+    assert distances[reachable].max() < 0.07 and distances.min() < 0.03 and sum(reachable) >= 30, distances
+    assert (distances[~np.array(reachable)] >= 0.07).all()  # those keep the last layout drawn
+    standard = [min_distance_to_base(plain, seed)[0] for seed in range(40)]
+    assert 0.05 < np.mean(np.array(standard) < 0.07) < 0.5  # the standard start has some, not most
+    for seed in range(10):  # still the standard start's rules: blocks on the table, 6 cm apart
+        _, blocks = min_distance_to_base(crowded, seed)
+        np.testing.assert_allclose(blocks[:, 2], crowded.height_offset, atol=2e-3)
+        gaps = [np.linalg.norm(blocks[i, :2] - blocks[j, :2]) for i, j in itertools.combinations(range(3), 2)]
+        assert min(gaps) >= 0.06 - 1e-3, (seed, gaps)
+    wide = FetchBlockConstructionEnv(n_blocks=3, stack_only=True, p_start_crowded=1.0, crowded_radius=0.12)
+    assert max(min_distance_to_base(wide, seed)[0] for seed in range(20)) < 0.12
+    # half the time: some standard draws; off, resets are draw for draw the usual ones
+    half = FetchBlockConstructionEnv(n_blocks=3, stack_only=True, p_start_crowded=0.5)
+    assert max(min_distance_to_base(half, seed)[0] for seed in range(40)) > 0.07
+    off = FetchBlockConstructionEnv(n_blocks=3, stack_only=True, reward_type="Incremental", p_start_crowded=0.0)
+    for seed in range(5):
+        np.testing.assert_array_equal(plain.reset(seed=seed)[0]["observation"], off.reset(seed=seed)[0]["observation"])
+    # a partial stack with the base placed: no table goal left to crowd, the usual layout is kept
+    partial = FetchBlockConstructionEnv(n_blocks=3, stack_only=True, p_start_at_goal=1.0, p_start_crowded=1.0)
+    partial.reset(seed=0)
+    assert 0 in partial.blocks_at_goal
+    with pytest.raises(ValueError, match="p_start_crowded"):
+        FetchBlockConstructionEnv(n_blocks=3, p_start_crowded=2.0)
+    with pytest.raises(ValueError, match=r"crowded_radius must be a distance in metres in \(0, 0.3\]"):
+        FetchBlockConstructionEnv(n_blocks=3, crowded_radius=0.0)
