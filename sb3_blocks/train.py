@@ -58,7 +58,18 @@ def parser() -> argparse.ArgumentParser:
         nargs="+",
         default=[],
         metavar="KEY:VALUE",
-        help='override config entries, e.g. learning_rate:3e-4 policy_kwargs:"dict(net_arch=[64])"',
+        help='override config entries, e.g. learning_rate:3e-4 policy_kwargs:"dict(net_arch=[64])" (a '
+        "curriculum stage's own hyperparams still win during that stage: see --stage-params)",
+    )
+    p.add_argument(
+        "--stage-params",
+        dest="stage_hyperparams",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="replace every curriculum stage's train_freq, gradient_steps, batch_size, learning_rate or gamma, "
+        "e.g. learning_rate:1e-4 (a new run records them in its config.yml; on --resume they apply from there "
+        "on and later resumes keep them)",
     )
     p.add_argument(
         "--network",
@@ -190,6 +201,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
             torch.set_num_threads(threads)
         values["hyperparams"] = parse_overrides(args.hyperparams)
+        values["stage_hyperparams"] = parse_overrides(args.stage_hyperparams, "stage hyperparameter")
         values["env_kwargs"] = parse_overrides(args.env_kwargs, "env kwarg")
         train_args = TrainArgs(**values)
         trainer = make_trainer(train_args)

@@ -69,7 +69,9 @@ STAGE_HYPERPARAMS = {
 REAL_STAGE_HYPERPARAMS = ("learning_rate", "gamma")
 
 
-def _check_stage_hyperparams(values: Any, where: str) -> Dict[str, Any]:
+def check_stage_hyperparams(values: Any, where: str) -> Dict[str, Any]:
+    """``values`` as a stage's ``hyperparams`` (whole numbers as ``int``, the real ones as
+    ``float``), or a :class:`ConfigError` that names ``where`` and what to fix."""
     if not isinstance(values, dict):
         raise ConfigError(f"{where}: hyperparams must be a mapping, e.g. {{train_freq: 2}}")
     unknown = sorted(set(values) - set(STAGE_HYPERPARAMS))
@@ -229,7 +231,7 @@ class Curriculum:
                     env_kwargs={**common, **(raw.get("env_kwargs") or {})},
                     eval_env=raw.get("eval_env"),
                     eval_env_kwargs={**common, **(raw.get("eval_env_kwargs") or {})},
-                    hyperparams=_check_stage_hyperparams(raw.get("hyperparams") or {}, f"stage {i} of {path}"),
+                    hyperparams=check_stage_hyperparams(raw.get("hyperparams") or {}, f"stage {i} of {path}"),
                     max_steps=max_steps,
                     threshold=raw.get("threshold"),
                     env_wrapper=raw.get("env_wrapper"),

@@ -58,7 +58,13 @@ from sb3_blocks.training.config import (
     select_entry,
     with_network,
 )
-from sb3_blocks.training.curriculum import STAGE_HYPERPARAMS, Curriculum, CurriculumCallback, Stage
+from sb3_blocks.training.curriculum import (
+    STAGE_HYPERPARAMS,
+    Curriculum,
+    CurriculumCallback,
+    Stage,
+    check_stage_hyperparams,
+)
 from sb3_blocks.training.ema import PolicyEMA
 from sb3_blocks.training.env_wrappers import wrapper_class
 from sb3_blocks.training.logs import run_logger
@@ -96,7 +102,14 @@ class TrainArgs:
         (a checkout's, else the installed package's: see :mod:`sb3_blocks.resources`).  Strings
         in it such as ``"dict(net_arch=[64])"`` are evaluated as Python expressions, and a
         ``.py`` file is executed, as in rl-zoo3: use only config files you trust
-    :param hyperparams: overrides of the config entry
+    :param hyperparams: overrides of the config entry (the run's values; a stage's own
+        ``hyperparams`` replace them during that stage)
+    :param stage_hyperparams: settings of :data:`~sb3_blocks.training.curriculum.STAGE_HYPERPARAMS`
+        (``train_freq``, ``gradient_steps``, ``batch_size``, ``learning_rate``, ``gamma``) that
+        replace every stage's own, e.g. ``{"learning_rate": 1e-4}`` to run a curriculum at
+        another learning rate without copying its file.  A new run records them in the
+        curriculum of its ``config.yml``; given on ``resume``, they apply from the resumed step
+        on and later resumes keep them (the checkpoint's state holds them)
     :param network: relational core of the graph policy (``gatv2``, ``deepset``, ``mhsa``,
         ``graph_network``, ``mlp``; see :mod:`sb3_blocks.models`), set in the entry's
         ``policy_kwargs.features_extractor_kwargs`` with its other ``policy_kwargs`` kept;
@@ -150,6 +163,7 @@ class TrainArgs:
     device: str = "auto"
     conf_file: Optional[str] = None
     hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    stage_hyperparams: Dict[str, Any] = dataclasses.field(default_factory=dict)
     network: Optional[str] = None
     env_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     n_envs: Optional[int] = None
@@ -294,6 +308,8 @@ class Trainer:
             # a horizon given on resume (--ema-horizon) is not in config.yml: the next resume reads it here
             "ema_horizon": None if self.ema is None else self.ema.horizon,
             "population": self._population_settings(),
+            # settings given with --stage-params on resume are not in config.yml: later resumes read them here
+            "stage_hyperparams": dict(self.args.stage_hyperparams),
         }
 
     def _population_settings(self) -> Optional[Dict[str, Any]]:
@@ -672,9 +688,19 @@ def _curriculum_for(args: TrainArgs, env_kwargs: Dict[str, Any], eval_env_kwargs
         for stage in curriculum.stages:
             stage.env_kwargs = {**env_kwargs, **stage.env_kwargs, **args.env_kwargs}
             stage.eval_env_kwargs = {**eval_env_kwargs, **stage.eval_env_kwargs}
+    _override_stage_hyperparams(curriculum, args.stage_hyperparams)
     _override_evaluation(curriculum, args)
     Curriculum.__post_init__(curriculum)
     return curriculum
+
+
+def _override_stage_hyperparams(curriculum: Curriculum, overrides: Dict[str, Any]) -> Dict[str, Any]:
+    """Replace every stage's ``hyperparams`` named in ``overrides`` (``--stage-params``);
+    returns the checked overrides."""
+    checked = check_stage_hyperparams(overrides, "--stage-params")
+    for stage in curriculum.stages:
+        stage.hyperparams = {**stage.hyperparams, **checked}
+    return checked
 
 
 def algo_defaults(algo_class: Type[BaseAlgorithm]) -> Dict[str, Any]:
@@ -924,6 +950,10 @@ def resume(args: TrainArgs) -> Trainer:
         curriculum.ema_horizon = state["ema_horizon"]  # the run's last horizon; --ema-horizon overrides it
     _override_evaluation(curriculum, args)
     Curriculum.__post_init__(curriculum)  # the overrides pass the checks a new run's do
+    # the stage settings earlier resumes gave (in the checkpoint's state), then this one's
+    stage_hyperparams = _override_stage_hyperparams(
+        curriculum, {**(state.get("stage_hyperparams") or {}), **args.stage_hyperparams}
+    )
     resolved, _ = _split_run_keys(resolve(config["hyperparams"], algo_class))
     trainer_args = dataclasses.replace(
         args,
@@ -931,6 +961,7 @@ def resume(args: TrainArgs) -> Trainer:
         seed=config["seed"],
         save_freq=config["save_freq"],
         keep_checkpoints=config["keep_checkpoints"],
+        stage_hyperparams=stage_hyperparams,
     )
     population = state.get("population")
     if population and not args.population:  # the run's population goes on (--population gives another)

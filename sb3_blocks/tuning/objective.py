@@ -117,9 +117,14 @@ class Objective:
         :param params: the sampled parameters
         """
         from sb3_blocks.training import TrainArgs
+        from sb3_blocks.training.curriculum import STAGE_HYPERPARAMS
 
         merged = samplers.apply(params, self.base.resolved)
-        overrides = {**self.args.hyperparams, **{k: merged[k] for k in samplers.changed_keys(params)}}
+        changed = samplers.changed_keys(params)
+        overrides = {**self.args.hyperparams, **{k: merged[k] for k in changed}}
+        # a sampled setting that a curriculum stage sets too (e.g. its learning_rate) must win
+        # there as well, or the trial would not train with what it reports
+        stage_overrides = {k: merged[k] for k in changed if k in STAGE_HYPERPARAMS}
         return TrainArgs(
             algo=self.args.algo,
             env=self.args.env,
@@ -130,6 +135,7 @@ class Objective:
             device=self.args.device,
             conf_file=self.base.conf_file,
             hyperparams=overrides,
+            stage_hyperparams=stage_overrides if self.args.curriculum else {},
             network=self.args.network,
             env_kwargs=dict(self.args.env_kwargs),
             eval_freq=self.base.eval_freq,

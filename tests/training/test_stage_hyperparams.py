@@ -25,6 +25,22 @@ def settings(model):
     }
 
 
+def settings_around_advance(monkeypatch):
+    """A dict that gets the model's settings just before (``first``) and after (``second``)
+    the run's stage advance."""
+    seen = {}
+    original = Trainer._advance
+
+    def advance(self):
+        seen["first"] = settings(self.model)
+        result = original(self)
+        seen["second"] = settings(self.model)
+        return result
+
+    monkeypatch.setattr(Trainer, "_advance", advance)
+    return seen
+
+
 def two_stages(tmp_path, first=FIRST):
     stages = [
         {"name": "one", "env": ENV1, "eval_env_kwargs": {"distance_threshold": 1.0}, "hyperparams": first},
@@ -45,16 +61,7 @@ def test_a_stage_trains_with_its_settings_and_the_next_with_the_runs(tmp_path, m
         save_freq=0,
     )
     trainer = start(args)
-    seen = {}
-    original = Trainer._advance
-
-    def advance(self):
-        seen["first"] = settings(self.model)
-        result = original(self)
-        seen["second"] = settings(self.model)
-        return result
-
-    monkeypatch.setattr(Trainer, "_advance", advance)
+    seen = settings_around_advance(monkeypatch)
     trainer.run()
     first, second, end = seen["first"], seen["second"], settings(trainer.model)
     assert {k: first[k] for k in FIRST} == FIRST and first["optimizer_lr"] == 0.01
@@ -109,3 +116,61 @@ def test_a_resumed_run_goes_on_with_its_stage_settings(tmp_path):
 def test_bad_stage_settings_are_one_line_naming_the_stage(tmp_path, capsys, first, message):
     path = two_stages(tmp_path, first)
     assert_curriculum_refused(tmp_path, capsys, path, "stage 0 of", message)
+
+
+def test_stage_params_replace_every_stages_setting_and_config_yml_records_them(tmp_path, monkeypatch, capsys):
+    """``--stage-params learning_rate:...`` runs a curriculum at another rate without a copy
+    of its file: stage one's own 0.01 and stage two's run value both give way; the stage's
+    other settings stay."""
+    args = cli_args(
+        tmp_path,
+        "--curriculum",
+        str(two_stages(tmp_path)),
+        "-n",
+        "300",
+        "--stage-params",
+        "learning_rate:5e-4",
+        "--verbose",
+        "1",
+    )
+    seen = settings_around_advance(monkeypatch)
+    assert main(args) == 0
+    assert seen["first"]["learning_rate"] == 5e-4 and seen["first"]["optimizer_lr"] == 5e-4
+    assert seen["first"]["batch_size"] == FIRST["batch_size"] and seen["first"]["gamma"] == FIRST["gamma"]
+    assert seen["second"]["learning_rate"] == 5e-4 and seen["second"]["batch_size"] == 16
+    run = next((tmp_path / "logs" / "sac").iterdir())
+    stages = yaml.safe_load((run / "config.yml").read_text())["curriculum"]["stages"]
+    assert stages[0]["hyperparams"] == {**FIRST, "learning_rate": 5e-4}
+    assert stages[1]["hyperparams"] == {"learning_rate": 5e-4}
+    assert "stage 1 trains with learning_rate 0.0005" in capsys.readouterr().out
+
+
+def test_stage_params_given_on_resume_apply_there_and_later_resumes_keep_them(tmp_path):
+    args = cli_args(tmp_path, "--curriculum", str(two_stages(tmp_path)), "-n", "100", "--save-freq", "50")
+    assert main(args) == 0
+    run = next((tmp_path / "logs" / "sac").iterdir())
+    config_before = (run / "config.yml").read_bytes()
+    trainer = resume(TrainArgs(resume=str(run), n_timesteps=30, verbose=0, stage_hyperparams={"batch_size": 4}))
+    trainer.run()
+    assert settings(trainer.model)["batch_size"] == 4
+    assert ckpt.read_state(ckpt.latest_checkpoint(run))["stage_hyperparams"] == {"batch_size": 4}
+    assert (run / "config.yml").read_bytes() == config_before  # config.yml is never rewritten
+    later = resume(TrainArgs(resume=str(run), n_timesteps=10, verbose=0, stage_hyperparams={"gamma": 0.5}))
+    later.run()
+    assert {k: settings(later.model)[k] for k in FIRST} == {**FIRST, "batch_size": 4, "gamma": 0.5}
+
+
+@pytest.mark.parametrize(
+    "item, message",
+    [
+        ("tau:0.01", "error: --stage-params: hyperparams ['tau'] cannot change per stage; valid: train_freq"),
+        ("learning_rate:-1", "error: --stage-params: hyperparams learning_rate must be a positive number, got -1"),
+        ("gamma", "error: stage hyperparameter override 'gamma' must look like key:value"),
+    ],
+)
+def test_bad_stage_params_are_one_line_and_make_no_run(tmp_path, capsys, item, message):
+    args = cli_args(tmp_path, "--curriculum", str(two_stages(tmp_path)), "-n", "100", "--stage-params", item)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(message) and err.count("\n") == 1
+    assert not (tmp_path / "logs").exists()

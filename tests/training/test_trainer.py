@@ -91,6 +91,7 @@ def test_help_documents_every_flag(capsys):
         "--device",
         "--conf-file",
         "--hyperparams",
+        "--stage-params",
         "--env-kwargs",
         "--n-envs",
         "--eval-freq",

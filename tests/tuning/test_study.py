@@ -2,6 +2,7 @@
 journal file, and on PostgreSQL where a server can be started here."""
 
 import csv
+import dataclasses
 import glob
 import os
 import pwd
@@ -609,6 +610,24 @@ def test_a_curriculum_sweep_scores_stage_plus_success_and_keys_the_entry_by_the_
     assert last is None or trial.value == pytest.approx(len(history) - 1 + last)
     assert list(yaml.safe_load((folder / "best_hyperparams.yml").read_text())) == [ENV1]
     assert "--curriculum" in (folder / "best_hyperparams.yml").read_text().splitlines()[3]
+
+
+def test_a_curriculum_trial_trains_its_sampled_settings_in_stages_that_set_their_own(tmp_path):
+    """A stage's own learning_rate would win over the trial's (-params semantics): the trial
+    passes its sampled stage settings as --stage-params, so it trains with what it reports."""
+    curriculum = tmp_path / "curriculum.yml"
+    stage = {"env": ENV1, "hyperparams": {"learning_rate": 0.01, "train_freq": 2}}
+    curriculum.write_text(yaml.safe_dump({"threshold": 0.5, "stages": [stage]}))
+    args = dataclasses.replace(tiny_args(tmp_path), env=None, curriculum=str(curriculum))
+    base = Base.load(args)
+    params = {"learning_rate": 0.0005, "batch_size": 16, "embed_dim": 16}
+    train_args = Objective(args, base, print).train_args(optuna.trial.FixedTrial(params), params)
+    assert train_args.stage_hyperparams == {"learning_rate": 0.0005, "batch_size": 16}
+    trainer = start(train_args)
+    try:
+        assert trainer.curriculum.stages[0].hyperparams == {"learning_rate": 0.0005, "train_freq": 2, "batch_size": 16}
+    finally:
+        trainer.close()
 
 
 def test_help_names_every_flag(capsys):
