@@ -88,6 +88,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations (default: curriculum's)")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation (default: curriculum's)")
     p.add_argument(
+        "--confirm-episodes",
+        type=int,
+        default=None,
+        help="more episodes after an evaluation that reaches the threshold; the stage passes only if all of "
+        "them together reach it (0: none; default: curriculum's confirm_episodes)",
+    )
+    p.add_argument(
         "--save-freq",
         type=int,
         default=50_000,

@@ -56,6 +56,15 @@
 #   is ~0.07 (the first stage once passed at 0.94 on 100 by luck, ~0.86-0.91 on fresh
 #   episodes).  100 two-block episodes plus the checkpoint add ~21 s to the ~330-400 s of
 #   the 10k training steps between evaluations here, ~5-6%.
+# * An evaluation that reaches the threshold is confirmed on 200 more episodes, and the stage
+#   passes only on all 300 (confirm_episodes, fortieth session): in the thirty-ninth
+#   session two 3-block polishing stages passed one evaluation of 100 at 0.91 with a true
+#   ~0.86 (measured on 1,200 fresh starts afterwards); a 0.86 policy reaches 0.9 on 100
+#   in about one evaluation in six, on 300 in about one in forty.  The confirmation costs
+#   nothing at the evaluations below the threshold; at one that reaches it, 200 more
+#   episodes: ~95 s of 3-block episodes on one core (300 take ~72 s per 150 on each of two
+#   cores in benchmarks/placement_by_block.py), against the ~500-550 s of the 10k 3-block
+#   training steps between two evaluations (~19 steps/s on one thread).
 # What this file has not done: run end to end in one run.  The pass came from forks of one
 # run (P1 -> P1F at 100k of stage 2 -> P1FS at 156.5k -> P1FS2 at 60k of stage 3 at
 # p_start_at_goal 0.25 -> P1FS2L from 100k, at 3e-4 from there; before that stage 3 ran at
@@ -102,6 +111,7 @@
 # Stages 7-8 have never run.
 threshold: 0.9
 eval_episodes: 100
+confirm_episodes: 200
 eval_freq: 10000
 keep_replay_buffer: true
 env_kwargs: {max_blocks: 2}

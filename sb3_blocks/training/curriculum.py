@@ -6,6 +6,8 @@ A curriculum file (YAML)::
     threshold: 0.9            # success rate (deterministic policy) that ends a stage
     eval_episodes: 20         # K episodes per evaluation
     eval_freq: 10000          # env steps between evaluations
+    confirm_episodes: 200     # optional: at an evaluation that reaches the threshold, this many
+                              # more episodes; the stage passes on the pooled K + 200
     keep_replay_buffer: true  # carry the buffer over (same space, or a padded one with more slots)
     ema_horizon: 20000        # optional: evaluate an EMA of the weights over ~this many env steps
     env_kwargs: {max_blocks: 4}          # for every stage (padding: one space for all)
@@ -36,6 +38,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_blocks.envs import parse_env_id
 from sb3_blocks.training.config import ConfigError
@@ -43,7 +46,14 @@ from sb3_blocks.training.ema import check_horizon
 from sb3_blocks.training.env_wrappers import parse_wrappers
 
 #: The options of a curriculum (every key of its file but ``env_kwargs`` and ``stages``).
-CURRICULUM_OPTIONS = ("threshold", "eval_episodes", "eval_freq", "keep_replay_buffer", "ema_horizon")
+CURRICULUM_OPTIONS = (
+    "threshold",
+    "eval_episodes",
+    "eval_freq",
+    "keep_replay_buffer",
+    "ema_horizon",
+    "confirm_episodes",
+)
 CURRICULUM_KEYS = (*CURRICULUM_OPTIONS, "env_kwargs", "stages")
 STAGE_KEYS = (
     "name",
@@ -158,6 +168,13 @@ class Curriculum:
         weights, restarted at each stage's start, that the evaluations judge in place of the
         weights themselves (the threshold, ``best_model.zip`` and the stage models are then the
         average's; training never sees it: :mod:`sb3_blocks.training.ema`); ``None``: off
+    :param confirm_episodes: ``C`` more deterministic episodes, on the same evaluation env and
+        weights, after an evaluation whose ``eval_episodes`` reach the stage's threshold: the
+        stage passes only if the success rate of all ``eval_episodes + C`` episodes reaches
+        it, so that one lucky evaluation does not end a stage (a policy that succeeds in 0.86
+        of episodes reaches 0.9 on 100 in about one evaluation in six; on 300, in about one in
+        forty).  The extra episodes cost time only at evaluations that reach the threshold;
+        0 (default): no confirmation
     """
 
     stages: List[Stage]
@@ -166,10 +183,16 @@ class Curriculum:
     eval_freq: int = 10_000
     keep_replay_buffer: bool = True
     ema_horizon: Optional[float] = None
+    confirm_episodes: int = 0
 
     def __post_init__(self) -> None:
         if not self.stages:
             raise ConfigError("a curriculum needs at least one stage")
+        self.check_options()
+
+    def check_options(self) -> None:
+        """Validate the options (again after a command line changed them): a
+        :class:`ConfigError` naming the option and what to fix."""
         if self.threshold is not None and not 0.0 < self.threshold <= 1.0:
             raise ConfigError(f"curriculum threshold must be in (0, 1], got {self.threshold}")
         if self.eval_episodes < 1 or self.eval_freq < 1:
@@ -179,6 +202,14 @@ class Curriculum:
                 self.ema_horizon = check_horizon(self.ema_horizon, "curriculum ema_horizon", " (omit it for no EMA)")
             except ValueError as error:
                 raise ConfigError(str(error)) from error
+        confirm: Any = self.confirm_episodes
+        if isinstance(confirm, float) and confirm.is_integer():  # 2e2 in YAML is a float
+            confirm = self.confirm_episodes = int(confirm)
+        if isinstance(confirm, bool) or not isinstance(confirm, int) or confirm < 0:
+            raise ConfigError(
+                "curriculum confirm_episodes must be a whole number of episodes >= 0 "
+                f"(0: no confirmation), got {confirm!r}"
+            )
 
     @classmethod
     def single(cls, env: str, env_kwargs: Dict[str, Any], eval_env_kwargs: Dict[str, Any], **kwargs: Any) -> Curriculum:
@@ -261,7 +292,12 @@ class CurriculumCallback(EvalCallback):
     has the trainer record it (stage history, best model); then calls ``callback_after_eval``
     (which may read :attr:`last_success_rate` from its ``parent`` and stop the run by
     returning False, e.g. an Optuna pruner); and stops ``learn()`` with :attr:`advance` set
-    when the success rate reaches the threshold.  SB3's best-by-return model is not written:
+    when the success rate reaches the threshold.  With the curriculum's ``confirm_episodes``
+    C, an evaluation that reaches the threshold is followed by C more episodes before it is
+    recorded, and the stage passes only if all of them together reach it
+    (``eval/confirmed_success_rate``; the stage history's evaluation has
+    ``confirm_episodes`` and ``confirmed_success_rate``; ``evaluations.npz`` keeps the
+    ``eval_episodes`` of each evaluation).  SB3's best-by-return model is not written:
     the trainer keeps the best by (stage, success, return).  Also writes the periodic
     checkpoints, and stops ``learn()`` with :attr:`advance` set when the stage has spent its
     ``max_steps`` (:attr:`ended_by` says which rule ended it).  With the trainer's ``ema``
@@ -303,6 +339,9 @@ class CurriculumCallback(EvalCallback):
         self.ended_by: Optional[str] = None
         #: Success rate of the last evaluation.
         self.last_success_rate = 0.0
+        #: Success rate of the last confirmation (its evaluation's episodes and the
+        #: ``confirm_episodes`` after them); ``None`` until one ran.
+        self.last_confirmed_success_rate: Optional[float] = None
         #: Whether ``callback_after_eval`` ended the run.
         self.stopped_by_callback = False
         self._last_save: Optional[int] = None
@@ -370,20 +409,47 @@ class CurriculumCallback(EvalCallback):
         return True
 
     def _on_event(self) -> bool:
-        """After each evaluation (EvalCallback calls it): record, ``callback_after_eval``, threshold."""
-        self.last_success_rate = float(np.mean(self._is_success_buffer)) if self._is_success_buffer else 0.0
-        self.trainer.on_evaluation(
-            {
-                "success_rate": self.last_success_rate,
-                "mean_reward": self.last_mean_reward,
-                "mean_ep_length": float(np.mean(self.evaluations_length[-1])),
-            }
-        )
+        """After each evaluation (EvalCallback calls it): confirmation, record,
+        ``callback_after_eval``, threshold."""
+        successes = [float(success) for success in self._is_success_buffer]
+        self.last_success_rate = float(np.mean(successes)) if successes else 0.0
+        result = {
+            "success_rate": self.last_success_rate,
+            "mean_reward": self.last_mean_reward,
+            "mean_ep_length": float(np.mean(self.evaluations_length[-1])),
+        }
+        threshold = self.trainer.curriculum.threshold_of(self.trainer.current)
+        passed = threshold is not None and self.last_success_rate >= threshold
+        extra = self.trainer.curriculum.confirm_episodes
+        if passed and extra:
+            pooled = successes + self._confirm(extra)
+            self.last_confirmed_success_rate = float(np.mean(pooled))
+            result.update(confirm_episodes=extra, confirmed_success_rate=self.last_confirmed_success_rate)
+            self.logger.record("eval/confirmed_success_rate", self.last_confirmed_success_rate)
+            self.logger.dump(self.num_timesteps)
+            passed = self.last_confirmed_success_rate >= threshold
+        self.trainer.on_evaluation(result)
         if not super()._on_event():
             self.stopped_by_callback = True
             return False
-        threshold = self.trainer.curriculum.threshold_of(self.trainer.current)
-        if threshold is not None and self.last_success_rate >= threshold:
+        if passed:
             self.advance, self.ended_by = True, "threshold"
             return False
         return True
+
+    def _confirm(self, n_episodes: int) -> List[float]:
+        """The successes of ``n_episodes`` more deterministic episodes on the evaluation env
+        (its episodes go on from the evaluation's: new starts), with the weights evaluated."""
+        kept, self._is_success_buffer = self._is_success_buffer, []
+        try:
+            evaluate_policy(
+                self.model,
+                self.eval_env,
+                n_eval_episodes=n_episodes,
+                deterministic=True,
+                callback=self._log_success_callback,
+                warn=False,
+            )
+            return [float(success) for success in self._is_success_buffer]
+        finally:
+            self._is_success_buffer = kept

@@ -118,6 +118,10 @@ class TrainArgs:
     :param n_envs: parallel training envs (``SubprocVecEnv`` above 1)
     :param eval_freq: env steps between evaluations (default: the curriculum's)
     :param eval_episodes: episodes per evaluation (default: the curriculum's)
+    :param confirm_episodes: the curriculum's ``confirm_episodes`` (more episodes after an
+        evaluation that reaches the threshold; the stage passes on all of them together; 0:
+        none) for this run; a new run records it in its ``config.yml``, a resumed one applies
+        it to that resume only (as ``eval_episodes``); default: the curriculum's
     :param save_freq: env steps between checkpoints (0: only at stage ends and at the end)
     :param keep_checkpoints: checkpoints kept
     :param tensorboard_log: tensorboard root (default: the run's ``logs/``)
@@ -169,6 +173,7 @@ class TrainArgs:
     n_envs: Optional[int] = None
     eval_freq: Optional[int] = None
     eval_episodes: Optional[int] = None
+    confirm_episodes: Optional[int] = None
     save_freq: int = 50_000
     keep_checkpoints: int = 2
     tensorboard_log: Optional[str] = None
@@ -404,9 +409,13 @@ class Trainer:
             self.best = score
             self._save_model(self.run_dir / "best_model.zip")
         self._write_history()
+        confirmed = ""
+        if "confirmed_success_rate" in result:
+            episodes = self.curriculum.eval_episodes + result["confirm_episodes"]
+            confirmed = f", {result['confirmed_success_rate']:.3f} of {episodes} with the confirmation"
         self._log(
             f"step {step}: stage {self.stage} ({self.current.name}) success {result['success_rate']:.2f} "
-            f"return {result['mean_reward']:.1f}"
+            f"return {result['mean_reward']:.1f}{confirmed}"
         )
 
     def _log(self, message: str) -> None:
@@ -789,14 +798,16 @@ def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Op
 
 
 def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
-    """Apply ``--eval-freq`` / ``--eval-episodes`` / ``--ema-horizon`` (a new run's or a
-    resumed one's)."""
+    """Apply ``--eval-freq`` / ``--eval-episodes`` / ``--confirm-episodes`` /
+    ``--ema-horizon`` (a new run's or a resumed one's), checked as the curriculum's own."""
     if args.ema_horizon is not None:
         curriculum.ema_horizon = args.ema_horizon
     if args.eval_freq is not None:
         curriculum.eval_freq = args.eval_freq
     if args.eval_episodes is not None:
         curriculum.eval_episodes = args.eval_episodes
+    if args.confirm_episodes is not None:
+        curriculum.confirm_episodes = args.confirm_episodes
 
 
 #: Keys of a resolved entry that configure the run, not the algorithm.
