@@ -188,11 +188,6 @@ class Curriculum:
     def __post_init__(self) -> None:
         if not self.stages:
             raise ConfigError("a curriculum needs at least one stage")
-        self.check_options()
-
-    def check_options(self) -> None:
-        """Validate the options (again after a command line changed them): a
-        :class:`ConfigError` naming the option and what to fix."""
         if self.threshold is not None and not 0.0 < self.threshold <= 1.0:
             raise ConfigError(f"curriculum threshold must be in (0, 1], got {self.threshold}")
         if self.eval_episodes < 1 or self.eval_freq < 1:
@@ -339,9 +334,6 @@ class CurriculumCallback(EvalCallback):
         self.ended_by: Optional[str] = None
         #: Success rate of the last evaluation.
         self.last_success_rate = 0.0
-        #: Success rate of the last confirmation (its evaluation's episodes and the
-        #: ``confirm_episodes`` after them); ``None`` until one ran.
-        self.last_confirmed_success_rate: Optional[float] = None
         #: Whether ``callback_after_eval`` ended the run.
         self.stopped_by_callback = False
         self._last_save: Optional[int] = None
@@ -422,12 +414,11 @@ class CurriculumCallback(EvalCallback):
         passed = threshold is not None and self.last_success_rate >= threshold
         extra = self.trainer.curriculum.confirm_episodes
         if passed and extra:
-            pooled = successes + self._confirm(extra)
-            self.last_confirmed_success_rate = float(np.mean(pooled))
-            result.update(confirm_episodes=extra, confirmed_success_rate=self.last_confirmed_success_rate)
-            self.logger.record("eval/confirmed_success_rate", self.last_confirmed_success_rate)
+            confirmed = float(np.mean(successes + self._confirm(extra)))
+            result.update(confirm_episodes=extra, confirmed_success_rate=confirmed)
+            self.logger.record("eval/confirmed_success_rate", confirmed)
             self.logger.dump(self.num_timesteps)
-            passed = self.last_confirmed_success_rate >= threshold
+            passed = confirmed >= threshold
         self.trainer.on_evaluation(result)
         if not super()._on_event():
             self.stopped_by_callback = True

@@ -799,7 +799,7 @@ def _store_infos_if_read(resolved: Dict[str, Any], curriculum: Curriculum) -> Op
 
 def _override_evaluation(curriculum: Curriculum, args: TrainArgs) -> None:
     """Apply ``--eval-freq`` / ``--eval-episodes`` / ``--confirm-episodes`` /
-    ``--ema-horizon`` (a new run's or a resumed one's), checked as the curriculum's own."""
+    ``--ema-horizon`` (a new run's or a resumed one's; the callers then check the curriculum)."""
     if args.ema_horizon is not None:
         curriculum.ema_horizon = args.ema_horizon
     if args.eval_freq is not None:
