@@ -31,7 +31,7 @@ ABOVE_HEIGHT = (0.10, 0.25)
 CROWDED_RADIUS = 0.07
 #: ``crowded_radius``: the largest it may be set (metres).
 MAX_CROWDED_RADIUS = 0.30
-#: ``p_start_crowded``: layouts drawn before giving up and keeping the last one.
+#: ``p_start_crowded`` and ``p_start_beside_tower``: layouts drawn before giving up and keeping the last one.
 CROWDED_TRIES = 1000
 
 
@@ -171,7 +171,14 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     (with this probability the blocks on the table are redrawn, the same way, until one of
     them lies within ``crowded_radius`` (7 cm) in x and y of the table goal of another block
     not at its goal, e.g. block 2 on or beside the base of the tower: the standard start
-    conditioned on its hardest layouts; after 1,000 draws the last one is kept).
+    conditioned on its hardest layouts; after 1,000 draws the last one is kept);
+    ``p_start_beside_tower`` (with this probability, when some blocks start at their goals, the
+    blocks on the table are redrawn, the same way, until one that can be placed next, or any
+    of them when none can, lies within ``crowded_radius`` in x and y of a placed block: the next
+    block against the base of a partial tower, where learned 3-block policies stall; the
+    standard start keeps blocks 6 cm from placed ones, so with the default 7 cm it lies 1-2 cm
+    from the tower; drawn with ``p_start_crowded``, a layout meets both, or only this one when
+    no table goal is left to crowd; after 1,000 draws the last one is kept).
 
     **Episode End**
 
@@ -235,7 +242,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         where 3-block policies hover over a table block without descending)
     :param p_start_crowded: probability that the table blocks are redrawn until one crowds
         another block's table goal (see **Starting State**)
-    :param crowded_radius: ``p_start_crowded``'s distance, metres, in ``(0, 0.3]``
+    :param crowded_radius: ``p_start_crowded``'s and ``p_start_beside_tower``'s distance,
+        metres, in ``(0, 0.3]``
+    :param p_start_beside_tower: probability that, when some blocks start at their goals, the
+        table blocks are redrawn until the next block to place lies beside the placed tower
+        (see **Starting State**)
 
     **Version History**
 
@@ -247,8 +258,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       with a given seed are what they were before it.  ``info["held"]`` and ``held_penalty``
       (issue 13, twenty-third session), ``release_bonus`` and ``p_start_above_tower``
       (twenty-fourth), ``near_block_height`` and ``n_blocks_weights`` (twenty-sixth),
-      ``p_start_crowded`` and ``crowded_radius`` (thirty-third) change no reward, start or
-      seed at their defaults.
+      ``p_start_crowded`` and ``crowded_radius`` (thirty-third), ``p_start_beside_tower``
+      (forty-first) change no reward, start or seed at their defaults.
     """
 
     def __init__(
@@ -280,6 +291,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         n_blocks_weights: Optional[Sequence[float]] = None,
         p_start_crowded: float = 0.0,
         crowded_radius: float = CROWDED_RADIUS,
+        p_start_beside_tower: float = 0.0,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -310,6 +322,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             n_blocks_weights,
             p_start_crowded,
             crowded_radius,
+            p_start_beside_tower,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -376,6 +389,7 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_above_tower = _probability("p_start_above_tower", p_start_above_tower)
         self.p_start_crowded = _probability("p_start_crowded", p_start_crowded)
         self.crowded_radius = float(crowded_radius)
+        self.p_start_beside_tower = _probability("p_start_beside_tower", p_start_beside_tower)
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
@@ -461,16 +475,31 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.block_in_gripper = in_gripper
 
     def _table_layout(self, free: List[int]) -> List[np.ndarray]:
-        """(x, y) of the ``free`` blocks on the table; with ``p_start_crowded``, redrawn until
-        one of them crowds the table goal of another block not at its goal."""
-        rng, occupied = self.np_random, self.goal[self.blocks_at_goal]
-        tries = CROWDED_TRIES if self.p_start_crowded > 0 and rng.uniform() < self.p_start_crowded else 1
-        targets = [i for i in range(self.n_active) if i not in self.blocks_at_goal]
-        for _ in range(tries):
+        """(x, y) of the ``free`` blocks on the table, redrawn until the layout meets what was
+        drawn: with ``p_start_crowded``, one of them crowds the table goal of another block not
+        at its goal; with ``p_start_beside_tower``, the next block to place lies beside a
+        placed one."""
+        rng, placed = self.np_random, self.blocks_at_goal
+        occupied = self.goal[placed]
+        crowded = self.p_start_crowded > 0 and rng.uniform() < self.p_start_crowded
+        beside = bool(placed and free) and self.p_start_beside_tower > 0 and rng.uniform() < self.p_start_beside_tower
+        targets = [i for i in range(self.n_active) if i not in placed]
+        if beside and not goal_lib.placeable_blocks(self.goal, self.height_offset, [], targets):
+            crowded = False  # no table goal left to crowd (the base is placed): beside only
+        nearby = goal_lib.placeable_blocks(self.goal, self.height_offset, placed, free) or list(free)
+
+        def meets(xy: List[np.ndarray]) -> bool:
+            positions = np.asarray(xy).reshape(-1, 2)
+            return (
+                not crowded
+                or goal_lib.crowds_a_table_goal(
+                    self.goal, self.height_offset, positions, free, targets, self.crowded_radius
+                )
+            ) and (not beside or goal_lib.beside_placed_blocks(occupied, positions, free, nearby, self.crowded_radius))
+
+        for _ in range(CROWDED_TRIES if crowded or beside else 1):
             xy = goal_lib.sample_initial_xy(rng, self.geometry, len(free), occupied=occupied)
-            if tries == 1 or goal_lib.crowds_a_table_goal(
-                self.goal, self.height_offset, np.asarray(xy).reshape(-1, 2), free, targets, self.crowded_radius
-            ):
+            if meets(xy):
                 break
         return xy
 

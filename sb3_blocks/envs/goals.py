@@ -266,6 +266,20 @@ def crowds_a_table_goal(
     )
 
 
+def beside_placed_blocks(
+    placed_xy: np.ndarray,
+    positions: np.ndarray,
+    blocks: Sequence[int],
+    candidates: Sequence[int],
+    radius: float,
+) -> bool:
+    """Whether one of the ``candidates`` among ``blocks`` (at ``positions``, one row each)
+    lies within ``radius`` (x, y) of a placed block (``placed_xy``, one row each): the next
+    block to place against the base of a partial tower."""
+    rows = [p for j, p in zip(blocks, positions) if j in candidates]
+    return any(np.linalg.norm(np.asarray(p)[:2] - np.asarray(q)[:2]) < radius for p in rows for q in placed_xy)
+
+
 def goals_inside(goals: np.ndarray, geometry: Geometry, margin: float = 1e-9) -> bool:
     """Whether every goal's (x, y) lies inside the sampling square."""
     centre = np.asarray(geometry.gripper_xy)

@@ -125,6 +125,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         near_block_height=0.25,
         p_start_crowded=0.5,
         crowded_radius=0.1,
+        p_start_beside_tower=0.5,
     )
     names = [
         "n_blocks_range",
@@ -148,6 +149,7 @@ def test_pickle_and_deepcopy_keep_every_argument():
         "near_block_height",
         "p_start_crowded",
         "crowded_radius",
+        "p_start_beside_tower",
     ]
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         for name in names:

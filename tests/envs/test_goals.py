@@ -1,6 +1,7 @@
 """Geometry of sampled goals and initial layouts (pure functions and through the env)."""
 
 import itertools
+import pickle
 
 import numpy as np
 import pytest
@@ -390,3 +391,88 @@ def test_crowded_start_draws_the_standard_layouts_with_a_block_on_anothers_base(
         FetchBlockConstructionEnv(n_blocks=3, p_start_crowded=2.0)
     with pytest.raises(ValueError, match=r"crowded_radius must be a distance in metres in \(0, 0.3\]"):
         FetchBlockConstructionEnv(n_blocks=3, crowded_radius=0.0)
+
+
+def test_beside_placed_blocks_reads_only_the_candidates():
+    placed_xy = np.array([[1.3, 0.7, 0.42]])
+    positions = np.array([[1.365, 0.7], [1.2, 0.6]])
+    assert G.beside_placed_blocks(placed_xy, positions, [1, 2], [1], 0.07)
+    assert not G.beside_placed_blocks(placed_xy, positions, [1, 2], [1], 0.06)  # 6.5 cm away
+    assert not G.beside_placed_blocks(placed_xy, positions, [1, 2], [2], 0.07)  # block 2 is far
+    assert not G.beside_placed_blocks(placed_xy[:0], positions, [1, 2], [1, 2], 0.07)  # nothing placed
+
+
+def _next_block_distance(env, seed):
+    """Distance (x, y) from the tower's base to the lowest block not at its goal, the blocks'
+    positions, and the blocks at their goals, after ``env.reset(seed=seed)``."""
+    obs, _ = env.reset(seed=seed)
+    blocks = obs["observation"][10:].reshape(-1, 15)[:, :3]
+    following = len(env.blocks_at_goal)  # a stack is placed bottom-up: blocks 0..k-1
+    return float(np.linalg.norm(blocks[following, :2] - env.goal[0, :2])), blocks, list(env.blocks_at_goal)
+
+
+def test_beside_tower_start_puts_the_next_block_against_the_partial_tower():
+    kwargs = dict(n_blocks=3, stack_only=True, reward_type="Incremental", p_start_at_goal=1.0)
+    beside = FetchBlockConstructionEnv(p_start_beside_tower=1.0, **kwargs)
+    plain = FetchBlockConstructionEnv(**kwargs)
+    distances, reachable = [], []
+    for seed in range(40):
+        distance, blocks, placed = _next_block_distance(beside, seed)
+        assert placed == list(range(len(placed))) and 1 <= len(placed) <= 2, placed
+        distances.append(distance)
+        gap = np.linalg.norm(beside.goal[0, :2] - np.asarray(beside.geometry.gripper_xy))
+        reachable.append(gap > beside.geometry.min_gripper_distance - beside.crowded_radius + 0.005)
+        free = blocks[len(placed) :]  # still the standard start's rules on the table
+        np.testing.assert_allclose(free[:, 2], beside.height_offset, atol=2e-3)
+        assert np.linalg.norm(free[:, :2] - beside.goal[0, :2], axis=1).min() >= 0.06 - 1e-3, (seed, distance)
+    distances = np.array(distances)
+    assert sum(reachable) >= 30 and distances[reachable].max() < 0.07, distances
+    assert (distances[~np.array(reachable)] >= 0.07).all()  # those keep the last layout drawn
+    standard = np.array([_next_block_distance(plain, seed)[0] for seed in range(40)])
+    assert np.mean(standard < 0.07) < 0.2, standard  # rare in the standard start
+    # reproducible from the seed, and pickled with the env
+    clone = pickle.loads(pickle.dumps(beside))
+    for seed in range(3):
+        np.testing.assert_array_equal(
+            beside.reset(seed=seed)[0]["observation"], clone.reset(seed=seed)[0]["observation"]
+        )
+    # half the time: some standard layouts
+    half = FetchBlockConstructionEnv(p_start_beside_tower=0.5, **kwargs)
+    assert max(_next_block_distance(half, seed)[0] for seed in range(40)) > 0.07
+    # a wider radius is read too
+    wide = FetchBlockConstructionEnv(p_start_beside_tower=1.0, crowded_radius=0.12, **kwargs)
+    assert max(_next_block_distance(wide, seed)[0] for seed in range(20)) < 0.12
+
+
+def test_beside_tower_start_changes_nothing_without_a_partial_tower_or_at_zero():
+    standard = dict(n_blocks=3, stack_only=True, reward_type="Incremental")
+    plain = FetchBlockConstructionEnv(**standard)
+    no_tower = FetchBlockConstructionEnv(p_start_beside_tower=1.0, **standard)  # nothing placed
+    off = FetchBlockConstructionEnv(p_start_at_goal=0.5, p_start_beside_tower=0.0, **standard)
+    at_goal = FetchBlockConstructionEnv(p_start_at_goal=0.5, **standard)
+    for seed in range(5):
+        expected = plain.reset(seed=seed)[0]["observation"]
+        np.testing.assert_array_equal(expected, no_tower.reset(seed=seed)[0]["observation"])
+        np.testing.assert_array_equal(
+            at_goal.reset(seed=seed)[0]["observation"], off.reset(seed=seed)[0]["observation"]
+        )
+    with pytest.raises(ValueError, match="p_start_beside_tower"):
+        FetchBlockConstructionEnv(n_blocks=3, p_start_beside_tower=1.5)
+
+
+def test_beside_tower_with_crowded_starts_meets_both_or_only_beside_once_the_base_is_placed():
+    env = FetchBlockConstructionEnv(
+        n_blocks=3, stack_only=True, p_start_at_goal=0.5, p_start_beside_tower=1.0, p_start_crowded=1.0
+    )
+    partial = 0
+    for seed in range(30):
+        distance, blocks, placed = _next_block_distance(env, seed)
+        gap = np.linalg.norm(env.goal[0, :2] - np.asarray(env.geometry.gripper_xy))
+        if gap <= env.geometry.min_gripper_distance - env.crowded_radius + 0.005:
+            continue  # a base this near the gripper's start cannot have a block within 7 cm
+        if placed:  # the base is placed: no table goal to crowd, the next block beside the tower
+            partial += 1
+            assert distance < 0.07, (seed, distance)
+        else:  # standard start: p_start_crowded alone, a block on or beside the base's goal
+            assert np.linalg.norm(blocks[1:, :2] - env.goal[0, :2], axis=1).min() < 0.07, seed
+    assert 5 <= partial <= 25, partial
