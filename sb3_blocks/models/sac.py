@@ -79,6 +79,20 @@ from sb3_blocks.models.demos import DemoIndex, q_filtered_bc_loss
 from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.policies import GraphSACPolicy
 
+
+def checked_warmup_steps(value: Any) -> int:
+    """``critic_warmup_steps`` as an int (GraphSAC's and GraphTQC's argument).
+
+    :param value: the argument
+    :raises ValueError: if it is not an integer >= 0
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"critic_warmup_steps must be an integer >= 0, got {value!r}")
+    if value < 0:
+        raise ValueError(f"critic_warmup_steps must be >= 0 (0 turns the warm-up off), got {value}")
+    return int(value)
+
+
 #: Values of ``warmup_actions``: what acts before ``learning_starts``.
 WARMUP_ACTIONS = ("random", "policy")
 
@@ -162,17 +176,13 @@ class GraphSAC(ExecutedActionMixin, SAC):
         bc_q_filter: bool = True,
         **kwargs: Any,
     ) -> None:
-        if isinstance(critic_warmup_steps, bool) or not isinstance(critic_warmup_steps, (int, np.integer)):
-            raise ValueError(f"critic_warmup_steps must be an integer >= 0, got {critic_warmup_steps!r}")
-        if critic_warmup_steps < 0:
-            raise ValueError(f"critic_warmup_steps must be >= 0 (0 turns the warm-up off), got {critic_warmup_steps}")
         if warmup_actions not in WARMUP_ACTIONS:
             raise ValueError(f"warmup_actions must be one of {', '.join(WARMUP_ACTIONS)}, got {warmup_actions!r}")
         if isinstance(bc_coef, bool) or not isinstance(bc_coef, (int, float)) or not bc_coef >= 0:
             raise ValueError(f"bc_coef must be a number >= 0 (0 turns behaviour cloning off), got {bc_coef!r}")
         if isinstance(bc_batch_size, bool) or not isinstance(bc_batch_size, (int, np.integer)) or bc_batch_size < 1:
             raise ValueError(f"bc_batch_size must be a positive integer, got {bc_batch_size!r}")
-        self.critic_warmup_steps = int(critic_warmup_steps)
+        self.critic_warmup_steps = checked_warmup_steps(critic_warmup_steps)
         self.warmup_actions = str(warmup_actions)
         self.bc_coef = float(bc_coef)
         self.bc_batch_size = int(bc_batch_size)
@@ -347,4 +357,4 @@ class GraphSAC(ExecutedActionMixin, SAC):
         return logged
 
 
-__all__ = ["GraphSAC", "foreach_polyak_update", "frozen"]
+__all__ = ["GraphSAC", "checked_warmup_steps", "foreach_polyak_update", "frozen"]

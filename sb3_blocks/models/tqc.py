@@ -19,12 +19,22 @@ Usage::
     # or by the short name (TQC.policy_aliases itself is untouched):
     model = GraphTQC("GraphPolicy", env, replay_buffer_class=HerReplayBuffer)
 
+**Critic warm-up** (``critic_warmup_steps``, default 0: off), as
+:class:`~sb3_blocks.models.GraphSAC`'s: in the first ``critic_warmup_steps`` updates of a
+model (``_n_updates`` below it) only the critics and their targets learn.  TQC's own
+``train`` runs unchanged, with the steps of the actor's and the entropy coefficient's
+optimizers skipped: their parameters and Adam moments keep their values (their losses are
+still computed and logged).  It is meant for critics that start fresh under a trained actor,
+e.g. ``train --algo tqc -i SAC_MODEL.zip --replay-buffer ...`` (the SAC model's actor; see
+:func:`sb3_blocks.training.warm_start.start_from`).
+
 Needs sb3-contrib (the ``tqc`` extra).
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Dict, List, Optional, Type, Union
+from contextlib import contextmanager
+from typing import Any, ClassVar, Dict, Iterator, List, Optional, Sequence, Type, Union
 
 import torch
 from gymnasium import spaces
@@ -38,6 +48,7 @@ from torch import Tensor, nn
 from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.extractors import GraphFeaturesExtractor
 from sb3_blocks.models.policies import GraphContinuousCritic, GraphPolicyOptions, xavier_reset
+from sb3_blocks.models.sac import checked_warmup_steps
 
 
 class GraphQuantileCritic(GraphContinuousCritic):
@@ -185,13 +196,38 @@ class GraphTQCPolicy(GraphPolicyOptions, TQCPolicy):
         return critic
 
 
+@contextmanager
+def steps_skipped(optimizers: Sequence[Optional[torch.optim.Optimizer]]) -> Iterator[None]:
+    """Inside the block, ``step()`` of each optimizer given (``None`` entries ignored) does
+    nothing: parameters and optimizer state keep their values; restored afterwards."""
+    skipped = [optimizer for optimizer in optimizers if optimizer is not None]
+    for optimizer in skipped:
+        optimizer.step = _no_step  # type: ignore[method-assign, assignment]  # the instance's, over the class's
+    try:
+        yield
+    finally:
+        for optimizer in skipped:
+            del optimizer.step
+
+
+def _no_step(*args: Any, **kwargs: Any) -> None:
+    return None
+
+
 class GraphTQC(ExecutedActionMixin, TQC):
-    """sb3-contrib's TQC, plus the short policy name ``"GraphPolicy"`` for :class:`GraphTQCPolicy`.
+    """sb3-contrib's TQC, plus the short policy name ``"GraphPolicy"`` for
+    :class:`GraphTQCPolicy` and a critic warm-up (see the module docstring).
 
     It stores the action an env reports as executed (``info["executed_action"]``,
     :class:`~sb3_blocks.models.executed.ExecutedActionMixin`) in place of the proposed one.
     Identical to :class:`sb3_contrib.TQC` otherwise; ``TQC.policy_aliases`` itself is not
     changed.  ``GraphTQC("GraphPolicy", env, ...)`` equals ``TQC(GraphTQCPolicy, env, ...)``.
+
+    :param args: TQC's positional arguments (``policy``, ``env``, ...)
+    :param critic_warmup_steps: number of first updates (``_n_updates`` below it) in which
+        only the critics learn (0, the default: TQC's updates from the first)
+    :param kwargs: TQC's keyword arguments
+    :raises ValueError: if ``critic_warmup_steps`` is not an integer >= 0
     """
 
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {  # type: ignore[misc]
@@ -199,5 +235,23 @@ class GraphTQC(ExecutedActionMixin, TQC):
         "GraphPolicy": GraphTQCPolicy,
     }
 
+    def __init__(self, *args: Any, critic_warmup_steps: int = 0, **kwargs: Any) -> None:
+        self.critic_warmup_steps = checked_warmup_steps(critic_warmup_steps)
+        super().__init__(*args, **kwargs)
 
-__all__ = ["GraphQuantileCritic", "GraphTQC", "GraphTQCPolicy"]
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """TQC's ``gradient_steps`` updates; those in the warm-up skip the actor's and the
+        entropy coefficient's optimizer steps.
+
+        :param gradient_steps: number of updates
+        :param batch_size: transitions per update
+        """
+        warm = min(gradient_steps, max(0, self.critic_warmup_steps - self._n_updates))
+        if warm:
+            with steps_skipped([self.actor.optimizer, self.ent_coef_optimizer]):
+                super().train(warm, batch_size)
+        if gradient_steps > warm:
+            super().train(gradient_steps - warm, batch_size)
+
+
+__all__ = ["GraphQuantileCritic", "GraphTQC", "GraphTQCPolicy", "steps_skipped"]

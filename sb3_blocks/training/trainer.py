@@ -884,7 +884,9 @@ def start(args: TrainArgs) -> Trainer:
         assert trainer.env is not None
         trainer.model = trainer.new_model(trainer.env)
         if trained_agent is not None:
-            start_from(trainer.model, trained_agent, algo_class, args.device)
+            taken = start_from(trainer.model, trained_agent, algo_class, args.device)
+            if taken:
+                trainer._log(taken)
         if replay_buffer is not None:
             trainer._log_recomputed(load_buffer(trainer.model, replay_buffer), trainer.model.replay_buffer.size())
     except Exception:

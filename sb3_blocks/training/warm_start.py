@@ -20,11 +20,11 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_blocks.models.algorithms import load_networks
+from sb3_blocks.models.algorithms import WITHOUT_BUFFER, algorithms, load_networks
 from sb3_blocks.resources import ResourceError, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import ConfigError
@@ -116,30 +116,81 @@ def trained_agent_path(path: Optional[str]) -> Optional[Path]:
     )
 
 
-def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> None:
+def transfer_actor(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
+    """Copy the actor (weights, running statistics, optimizer state) and the entropy
+    coefficient (with its optimizer, where both learn it) from ``source`` to ``target``, two
+    algorithms with squashed-Gaussian actors of the same architecture (SAC and TQC); the
+    target's critics keep their own (fresh) weights.
+
+    :param source: the model whose actor is copied
+    :param target: the model that receives it
+    :raises KeyError: when the actors' parameters differ
+    """
+    _load_policy(source.actor, target.actor)  # type: ignore[attr-defined]
+    _load_optimizer(source.actor.optimizer, target.actor.optimizer, source.actor, target.actor)  # type: ignore[attr-defined]
+    source_coef, target_coef = getattr(source, "log_ent_coef", None), getattr(target, "log_ent_coef", None)
+    if source_coef is not None and target_coef is not None:
+        target_coef.data.copy_(source_coef.data)
+        source_optimizer = getattr(source, "ent_coef_optimizer", None)
+        target_optimizer = getattr(target, "ent_coef_optimizer", None)
+        if source_optimizer is not None and target_optimizer is not None:
+            target_optimizer.load_state_dict(source_optimizer.state_dict())
+
+
+def saved_algorithm(path: Path, device: str) -> Optional[Type[BaseAlgorithm]]:
+    """The known algorithm (:func:`~sb3_blocks.models.algorithms.algorithms`) whose policies
+    include the policy class saved in the model zip at ``path``; None when none does."""
+    data, _, _ = load_from_zip_file(path, device=device, custom_objects=WITHOUT_BUFFER)
+    policy_class = (data or {}).get("policy_class")
+    if not isinstance(policy_class, type):
+        return None
+    for algo in algorithms().values():
+        if any(isinstance(alias, type) and issubclass(policy_class, alias) for alias in algo.policy_aliases.values()):
+            return algo
+    return None
+
+
+def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> Optional[str]:
     """Load the saved model at ``path`` into ``model``: policy (target networks and running
     statistics included), optimizer states and alpha; the step counters restart at 0 and the
     replay buffer stays empty.  A model for another number of blocks fits as long as the
     policy's parameters do not depend on it (the graph policy).
+
+    A model of the other squashed-Gaussian algorithm (a SAC model for a TQC run, or a TQC
+    model for a SAC run) gives its actor, the actor's optimizer state and alpha
+    (:func:`transfer_actor`); the critics start fresh, so such a run wants
+    ``critic_warmup_steps`` and a replay buffer (``--replay-buffer``) to fit them on first.
 
     Security: the model zip is a pickle, and loading it runs the code it holds; start only
     from models you trust.
 
     :param model: the new run's model, which receives the state
     :param path: the saved model's zip
-    :param algo_class: the algorithm of both
+    :param algo_class: the run's algorithm
     :param device: torch device to load onto
+    :return: a line saying what was taken when only the actor was, else None
     :raises ConfigError: when the zip cannot be loaded or does not fit ``model``'s policy
     """
     try:
-        source = load_networks(algo_class, path, device)
+        source_class = saved_algorithm(path, device) or algo_class
+        gaussian = tuple(algo for name, algo in algorithms().items() if name in ("sac", "tqc"))
+        actor_only = (
+            source_class is not algo_class
+            and issubclass(source_class, gaussian)
+            and issubclass(algo_class, gaussian)
+            and not issubclass(algo_class, source_class)
+        )
+        source = load_networks(source_class if actor_only else algo_class, path, device)
     except Exception as error:
         first = str(error).splitlines()[0] if str(error) else ""
         raise ConfigError(
             f"cannot load trained agent {path} as {algo_class.__name__}: {type(error).__name__}: {first}"
         ) from error
     try:
-        transfer_state(source, model)
+        if actor_only:
+            transfer_actor(source, model)
+        else:
+            transfer_state(source, model)
     except (RuntimeError, AttributeError, KeyError, ValueError) as error:
         first = str(error).strip().splitlines()[0] if str(error).strip() else ""
         raise ConfigError(
@@ -147,6 +198,13 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
             f"policy that is not N-independent, the number of blocks differ): {type(error).__name__}: {first}"
         ) from error
     model.num_timesteps = model._n_updates = model._episode_num = 0
+    if not actor_only:
+        return None
+    return (
+        f"trained agent {path} is a {source_class.__name__} model: this {algo_class.__name__} run takes its actor, "
+        "the actor's optimizer state and the entropy coefficient; its critics start fresh "
+        f"(critic_warmup_steps: {getattr(model, 'critic_warmup_steps', 0)})"
+    )
 
 
 def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> int:

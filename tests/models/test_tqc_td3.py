@@ -59,11 +59,13 @@ def _outputs(policy, obs, actions):
         return policy._predict(obs, deterministic=True), values
 
 
-def _her(name: str, **kwargs):
-    """A tiny TQC / TD3 + HER model on 2 blocks."""
+def _her(name: str, model_class=None, **kwargs):
+    """A tiny TQC / TD3 + HER model on 2 blocks (of ``model_class``, default sb3-contrib's TQC / SB3's TD3)."""
     extra = {"action_noise": normal_action_noise(0.1)} if name == "td3" else {}
     return _her_model(
-        cls=ALGOS[name], policy=POLICIES[name][0], **{"policy_kwargs": POLICIES[name][1], **extra, **kwargs}
+        cls=model_class or ALGOS[name],
+        policy=POLICIES[name][0],
+        **{"policy_kwargs": POLICIES[name][1], **extra, **kwargs},
     )
 
 
@@ -314,3 +316,70 @@ def test_evaluation_loads_each_zip_as_the_algorithm_that_saved_it(learned, tmp_p
     assert type(loaded.policy) is POLICIES[name][0]
     obs, _ = FetchBlockConstructionEnv(n_blocks=2).reset(seed=1)
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def _state(module) -> dict:
+    return {name: value.detach().clone() for name, value in module.state_dict().items()}
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_tqc_critic_warmup_trains_only_the_critics_then_everything(tmp_path):
+    model = _her("tqc", critic_warmup_steps=20, model_class=GraphTQC)
+    actor, critic, coef = _state(model.actor), _state(model.critic), model.log_ent_coef.detach().clone()
+    model.learn(model.learning_starts + 15)  # 15 updates, all in the warm-up
+    assert model._n_updates == 15
+    assert _same(_state(model.actor), actor) and torch.equal(model.log_ent_coef, coef)
+    assert model.actor.optimizer.state_dict()["state"] == {}, "the actor's Adam moments never moved"
+    assert not _same(_state(model.critic), critic), "the critics learned"
+    model.learn(10, reset_num_timesteps=False)  # updates 16..25: the warm-up ends after 20
+    assert model._n_updates == 25 and not _same(_state(model.actor), actor)
+    assert not torch.equal(model.log_ent_coef, coef)
+    assert type(model.actor.optimizer).step is torch.optim.Adam.step and "step" not in vars(model.actor.optimizer)
+    model.save(tmp_path / "tqc.zip")
+    assert load_networks(GraphTQC, tmp_path / "tqc.zip").critic_warmup_steps == 20
+    with pytest.raises(ValueError, match="critic_warmup_steps must be an integer >= 0"):
+        _her("tqc", critic_warmup_steps=1.5, model_class=GraphTQC)
+
+
+def test_a_tqc_run_from_a_sac_model_takes_its_actor_and_alpha_with_fresh_critics(tmp_path):
+    from sb3_blocks.models import GraphSAC
+    from sb3_blocks.training.config import ConfigError
+    from sb3_blocks.training.warm_start import start_from
+
+    sac = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY)
+    sac.learn(sac.learning_starts + 20)  # a trained actor, alpha and Adam moments
+    sac.save(tmp_path / "sac.zip")
+    tqc = _her("tqc", model_class=GraphTQC, critic_warmup_steps=7)
+    critic = _state(tqc.critic)
+    taken = start_from(tqc, tmp_path / "sac.zip", GraphTQC, "cpu")
+    assert taken is not None and "GraphSAC model" in taken and "critics start fresh" in taken, taken
+    assert "critic_warmup_steps: 7" in taken
+    assert _same(_state(tqc.actor), _state(sac.actor))
+    assert _same(_state(tqc.critic), critic), "the quantile critics keep their fresh weights"
+    assert torch.equal(tqc.log_ent_coef, sac.log_ent_coef) and not torch.equal(sac.log_ent_coef, torch.zeros(1))
+    moments = tqc.actor.optimizer.state_dict()["state"]
+    assert moments and all(
+        torch.equal(moments[i]["exp_avg"], s["exp_avg"]) for i, s in sac.actor.optimizer.state_dict()["state"].items()
+    )
+    assert tqc.num_timesteps == tqc._n_updates == 0
+    obs = _observations(FetchBlockConstructionEnv(n_blocks=2))
+    with torch.no_grad():
+        assert torch.equal(tqc.policy._predict(obs, deterministic=True), sac.policy._predict(obs, deterministic=True))
+    # and back: a SAC run from the TQC model's actor
+    tqc.save(tmp_path / "tqc.zip")
+    other = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY, seed=1)
+    assert "GraphTQC model" in start_from(other, tmp_path / "tqc.zip", GraphSAC, "cpu")
+    assert _same(_state(other.actor), _state(tqc.actor))
+    # the same algorithm: the whole state, no line
+    again = _her("tqc", model_class=GraphTQC)
+    assert start_from(again, tmp_path / "tqc.zip", GraphTQC, "cpu") is None
+    assert _same(_state(again.critic), _state(tqc.critic))
+    # a TD3 model has no squashed-Gaussian actor: one line naming the zip
+    td3 = _her("td3")
+    td3.save(tmp_path / "td3.zip")
+    with pytest.raises(ConfigError, match=r"td3\.zip") as error:
+        start_from(_her("tqc", model_class=GraphTQC), tmp_path / "td3.zip", GraphTQC, "cpu")
+    assert "\n" not in str(error.value)
