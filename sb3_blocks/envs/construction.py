@@ -175,10 +175,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     ``p_start_beside_tower`` (with this probability, when some blocks start at their goals, the
     blocks on the table are redrawn, the same way, until one that can be placed next, or any
     of them when none can, lies within ``crowded_radius`` in x and y of a placed block: the next
-    block against the base of a partial tower, where learned 3-block policies stall; the
-    standard start keeps blocks 6 cm from placed ones, so with the default 7 cm it lies 1-2 cm
-    from the tower; drawn with ``p_start_crowded``, a layout meets both, or only this one when
-    no table goal is left to crowd; after 1,000 draws the last one is kept).
+    block against the base of a partial tower, as failed crowded 3-block episodes end
+    (BENCHMARKS.md, fortieth session); the standard start keeps blocks 6 cm from placed ones,
+    so with the default 7 cm it lies 1-2 cm from the tower; drawn with ``p_start_crowded``, a
+    layout meets both, or only this one when no table goal is left to crowd; after 1,000
+    draws the last one is kept).
 
     **Episode End**
 

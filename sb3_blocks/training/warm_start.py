@@ -2,7 +2,9 @@
 
 * :func:`start_from` (``-i``): a saved model's policy, optimizer states and alpha, with
   :func:`transfer_state`, which also serves the curriculum when a stage changes the number
-  of blocks (a new model for another observation space, the same weights);
+  of blocks (a new model for another observation space, the same weights); from a model of
+  the other squashed-Gaussian algorithm (SAC <-> TQC), its actor and alpha only
+  (:func:`transfer_actor`, :func:`saved_algorithm`);
 * :func:`load_buffer` (``--replay-buffer``): a saved replay buffer, checked against the run's
   spaces (widened to more block slots where the env's are padded), and :func:`hand_over`,
   which carries a HER buffer into a new env (also at a stage advance), its stored rewards
