@@ -1,5 +1,7 @@
 """benchmarks/fresh_critics.py keeps a model's actor and alpha and gives it new critics."""
 
+import copy
+
 import gymnasium as gym
 import pytest
 import torch
@@ -12,7 +14,10 @@ from tests.models.helpers import TINY
 
 def test_the_actor_alpha_and_adam_moments_are_kept_and_the_critics_are_new(tmp_path, capsys):
     script = load_script("fresh_critics")
-    trained = GraphSAC("GraphPolicy", gym.make(script.ENV, max_blocks=3), policy_kwargs=TINY, buffer_size=400, seed=0)
+    # a copy: SB3 adds keys (use_sde) to the policy_kwargs it is given, and TINY is shared
+    trained = GraphSAC(
+        "GraphPolicy", gym.make(script.ENV, max_blocks=3), policy_kwargs=copy.deepcopy(TINY), buffer_size=400, seed=0
+    )
     trained.learn(300)  # learning_starts 100: 200 updates move actor, critics and alpha
     trained.save(tmp_path / "trained.zip")
     assert script.main([str(tmp_path / "trained.zip"), str(tmp_path / "fresh.zip")]) == 0
