@@ -487,7 +487,9 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         targets = [i for i in range(self.n_active) if i not in placed]
         if beside and not goal_lib.placeable_blocks(self.goal, self.height_offset, [], targets):
             crowded = False  # no table goal left to crowd (the base is placed): beside only
-        nearby = goal_lib.placeable_blocks(self.goal, self.height_offset, placed, free) or list(free)
+        nearby = (
+            (goal_lib.placeable_blocks(self.goal, self.height_offset, placed, free) or list(free)) if beside else []
+        )
 
         def meets(xy: List[np.ndarray]) -> bool:
             positions = np.asarray(xy).reshape(-1, 2)

@@ -30,14 +30,13 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_blocks.envs import EnvId, format_env_id, make_env, parse_env_id
 from sb3_blocks.envs.ids import STEPS_PER_BLOCK
 from sb3_blocks.envs.rewards import split_goal
 from sb3_blocks.envs.scene import TABLE_HALF_SIZE, TABLE_POS
 from sb3_blocks.evaluation.media import write_video
-from sb3_blocks.models.algorithms import algorithms, load_networks
+from sb3_blocks.models.algorithms import algorithms, load_networks, saved_algorithm
 
 #: z of the table top.
 TABLE_TOP = TABLE_POS[2] + TABLE_HALF_SIZE[2]
@@ -89,26 +88,17 @@ def resolve_model_path(path: str) -> Path:
 def load_model(path: str, device: str = "cpu") -> BaseAlgorithm:
     """Load a saved SB3 model without its env (no replay buffer is allocated).
 
-    The zip does not name its algorithm, but it holds its policy class: the algorithm whose
-    ``MlpPolicy`` that class derives from is tried first (so a TQC zip loads as TQC, not as
-    the SAC that would also accept it), then the others.
+    The algorithm that saved it (:func:`~sb3_blocks.models.algorithms.saved_algorithm`, from
+    its policy class) is tried first (so a TQC zip loads as TQC, not as the SAC that would
+    also accept it), then the others.
 
     Security: the zip is a pickle and loading it runs the code it holds; load only files you
     trust."""
     model_path = resolve_model_path(path)
     errors = []
     candidates = dict(algorithms())
-    try:
-        data = load_from_zip_file(model_path, device="cpu", print_system_info=False)[0]
-        policy_class = (data or {}).get("policy_class")
-    except Exception:  # not a readable SB3 zip: the loop below reports it for every algorithm
-        policy_class = None
-    owners = [
-        name
-        for name, algo in candidates.items()
-        if isinstance(policy_class, type) and issubclass(policy_class, algo.policy_aliases.get("MlpPolicy", ()))
-    ]
-    order = owners + [name for name in candidates if name not in owners]
+    owner = saved_algorithm(model_path)  # None for an unreadable zip: the loop reports it for every algorithm
+    order = ([owner] if owner else []) + [name for name in candidates if name != owner]
     for name, algo in ((name, candidates[name]) for name in order):
         try:
             return load_networks(algo, model_path, device)

@@ -7,9 +7,10 @@ and the trainer (``-i``, ``--resume``).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Dict, Type, Union
+from typing import Any, Dict, Optional, Type, Union
 
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_blocks.models.sac import GraphSAC
 from sb3_blocks.models.td3 import GraphTD3
@@ -57,4 +58,25 @@ def load_networks(algo_class: Type[BaseAlgorithm], path: Union[str, Path], devic
     return algo_class.load(path, device=device, custom_objects=WITHOUT_BUFFER)
 
 
-__all__ = ["WITHOUT_BUFFER", "algorithms", "load_networks"]
+def saved_algorithm(path: Union[str, Path]) -> Optional[str]:
+    """The name (in :func:`algorithms`) of the algorithm that saved the model zip at ``path``.
+
+    The zip does not name its algorithm, but it holds its policy class: the algorithm whose
+    ``MlpPolicy`` that class derives from (so a TQC zip is TQC's, not SAC's, whose ``load``
+    would also accept it).  Security: reading the zip unpickles it; read only files you trust.
+
+    :param path: the model zip
+    :return: the algorithm's name, or None for an unreadable zip or a policy of none of them
+    """
+    try:
+        data = load_from_zip_file(path, device="cpu", custom_objects=WITHOUT_BUFFER, print_system_info=False)[0]
+    except Exception:  # not a readable SB3 zip: the caller's load reports it
+        return None
+    policy_class = (data or {}).get("policy_class")
+    for name, algo in algorithms().items():
+        if isinstance(policy_class, type) and issubclass(policy_class, algo.policy_aliases.get("MlpPolicy", ())):
+            return name
+    return None
+
+
+__all__ = ["WITHOUT_BUFFER", "algorithms", "load_networks", "saved_algorithm"]

@@ -4,7 +4,7 @@
   :func:`transfer_state`, which also serves the curriculum when a stage changes the number
   of blocks (a new model for another observation space, the same weights); from a model of
   the other squashed-Gaussian algorithm (SAC <-> TQC), its actor and alpha only
-  (:func:`transfer_actor`, :func:`saved_algorithm`);
+  (:func:`transfer_actor`);
 * :func:`load_buffer` (``--replay-buffer``): a saved replay buffer, checked against the run's
   spaces (widened to more block slots where the env's are padded), and :func:`hand_over`,
   which carries a HER buffer into a new env (also at a stage advance), its stored rewards
@@ -22,11 +22,11 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file
+from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_blocks.models.algorithms import WITHOUT_BUFFER, algorithms, load_networks
+from sb3_blocks.models.algorithms import algorithms, load_networks, saved_algorithm
 from sb3_blocks.resources import ResourceError, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import ConfigError
@@ -139,19 +139,6 @@ def transfer_actor(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
             target_optimizer.load_state_dict(source_optimizer.state_dict())
 
 
-def saved_algorithm(path: Path, device: str) -> Optional[Type[BaseAlgorithm]]:
-    """The known algorithm (:func:`~sb3_blocks.models.algorithms.algorithms`) whose policies
-    include the policy class saved in the model zip at ``path``; None when none does."""
-    data, _, _ = load_from_zip_file(path, device=device, custom_objects=WITHOUT_BUFFER)
-    policy_class = (data or {}).get("policy_class")
-    if not isinstance(policy_class, type):
-        return None
-    for algo in algorithms().values():
-        if any(isinstance(alias, type) and issubclass(policy_class, alias) for alias in algo.policy_aliases.values()):
-            return algo
-    return None
-
-
 def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> Optional[str]:
     """Load the saved model at ``path`` into ``model``: policy (target networks and running
     statistics included), optimizer states and alpha; the step counters restart at 0 and the
@@ -174,7 +161,7 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     :raises ConfigError: when the zip cannot be loaded or does not fit ``model``'s policy
     """
     try:
-        source_class = saved_algorithm(path, device) or algo_class
+        source_class = algorithms().get(saved_algorithm(path) or "", algo_class)
         gaussian = tuple(algo for name, algo in algorithms().items() if name in ("sac", "tqc"))
         actor_only = (
             source_class is not algo_class
