@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import mujoco
@@ -9,7 +10,7 @@ import numpy as np
 from gymnasium.utils import EzPickle
 
 from sb3_blocks.envs import goals as goal_lib
-from sb3_blocks.envs import rewards
+from sb3_blocks.envs import rewards, snapshots
 from sb3_blocks.envs.ids import CASES, OBS_TYPES, REWARD_TYPES, STEPS_PER_BLOCK, check_n_blocks
 from sb3_blocks.envs.robot import FetchBlocksBaseEnv
 
@@ -179,7 +180,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     (BENCHMARKS.md, fortieth session); the standard start keeps blocks 6 cm from placed ones,
     so with the default 7 cm it lies 1-2 cm from the tower; drawn with ``p_start_crowded``, a
     layout meets both, or only this one when no table goal is left to crowd; after 1,000
-    draws the last one is kept).
+    draws the last one is kept); ``p_start_from_states`` (with this probability the episode
+    starts from one of the saved simulator states of ``start_states``, drawn uniformly, in
+    place of everything above: its number of blocks, goals, block poses and velocities and
+    the arm as they were at that step of the episode they were saved from, e.g. the states
+    after block 0 of failed episodes; :mod:`sb3_blocks.envs.snapshots`).
 
     **Episode End**
 
@@ -248,6 +253,11 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     :param p_start_beside_tower: probability that, when some blocks start at their goals, the
         table blocks are redrawn until the next block to place lies beside the placed tower
         (see **Starting State**)
+    :param start_states: a file of saved states (``.npz``, :class:`~sb3_blocks.envs.snapshots.StartStates`,
+        written by ``benchmarks/failure_states.py``), or a list of them, from a scene of as many
+        block slots as this env's, with block counts this env draws; ``None`` (default): none
+    :param p_start_from_states: probability that an episode starts from a saved state of
+        ``start_states`` (needs it when above 0)
 
     **Version History**
 
@@ -260,7 +270,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
       (issue 13, twenty-third session), ``release_bonus`` and ``p_start_above_tower``
       (twenty-fourth), ``near_block_height`` and ``n_blocks_weights`` (twenty-sixth),
       ``p_start_crowded`` and ``crowded_radius`` (thirty-third), ``p_start_beside_tower``
-      (forty-first) change no reward, start or seed at their defaults.
+      (forty-first), ``start_states`` and ``p_start_from_states`` (forty-second) change no
+      reward, start or seed at their defaults.
     """
 
     def __init__(
@@ -293,6 +304,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         p_start_crowded: float = 0.0,
         crowded_radius: float = CROWDED_RADIUS,
         p_start_beside_tower: float = 0.0,
+        start_states: Optional[Union[str, Sequence[str]]] = None,
+        p_start_from_states: float = 0.0,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -324,6 +337,8 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             p_start_crowded,
             crowded_radius,
             p_start_beside_tower,
+            start_states,
+            p_start_from_states,
         )
         low, high = _block_range(n_blocks)
         for name, value, valid in (
@@ -391,6 +406,12 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.p_start_crowded = _probability("p_start_crowded", p_start_crowded)
         self.crowded_radius = float(crowded_radius)
         self.p_start_beside_tower = _probability("p_start_beside_tower", p_start_beside_tower)
+        self.p_start_from_states = _probability("p_start_from_states", p_start_from_states)
+        if self.p_start_from_states > 0 and not start_states:
+            raise ValueError(
+                "p_start_from_states > 0 needs start_states: a file (or list of files) of saved states, "
+                "e.g. from benchmarks/failure_states.py"
+            )
         self.distance_threshold = float(distance_threshold)
         self.gripper_away = bool(gripper_away)
         self.supported_only = bool(supported_only)
@@ -416,6 +437,16 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
         self.block_in_gripper: Optional[int] = None
         self.block_near_gripper: Optional[int] = None
         self._elapsed_steps = 0
+        self.start_states = self._load_start_states(start_states)
+
+    def _load_start_states(self, paths: Optional[Union[str, Sequence[str]]]) -> Optional[snapshots.StartStates]:
+        """The saved states of ``start_states`` (one file or several), checked against this scene."""
+        if not paths:
+            return None
+        files = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+        states = snapshots.StartStates.concatenate([snapshots.StartStates.load(f) for f in files])
+        states.check_scene(", ".join(map(str, files)), self.model, self.n_scene_blocks, self.n_blocks_range)
+        return states
 
     # ------------------------------------------------------------------ hooks
     @property
@@ -474,6 +505,33 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
             offset = np.r_[rng.uniform(-ABOVE_XY, ABOVE_XY, 2), rng.uniform(*ABOVE_HEIGHT)]
             self.move_gripper(self.goal[self._top_placed()] + offset)
         self.block_in_gripper = in_gripper
+
+    def _restore_saved_start(self) -> None:
+        """Start from one of :attr:`start_states`, drawn uniformly: its blocks, goals and
+        simulator state (the arm, the fingers, every block's pose and velocity)."""
+        states = self.start_states
+        assert states is not None, "_restore_saved_start needs start_states"
+        k = int(self.np_random.integers(len(states)))
+        self._activate_blocks(int(states.n_blocks[k]))
+        self.goal = states.goal[k].copy()
+        snapshots.set_state(self.model, self.data, states.state[k])
+        n = self.n_active
+        positions = self.data.site_xpos[self._block_site[:n]]
+        distance = np.linalg.norm(positions - self.goal[:n], axis=-1)
+        self.blocks_at_goal = np.flatnonzero(distance < self.distance_threshold).tolist()
+        self.block_in_gripper = None
+        self.block_near_gripper = None
+
+    def snapshot(self, seed: int = -1, step: int = -1) -> snapshots.StartStates:
+        """This moment of the episode as one saved start (``seed`` and ``step`` say where it
+        comes from); :meth:`snapshots.StartStates.concatenate` joins them into a file's worth."""
+        return snapshots.StartStates(
+            snapshots.get_state(self.model, self.data)[None],
+            self.goal[None].copy(),
+            np.array([self.n_active]),
+            np.array([seed]),
+            np.array([step]),
+        )
 
     def _table_layout(self, free: List[int]) -> List[np.ndarray]:
         """(x, y) of the ``free`` blocks on the table, redrawn until the layout meets what was
@@ -570,11 +628,18 @@ class FetchBlockConstructionEnv(FetchBlocksBaseEnv, EzPickle):
     ) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
         super().reset(seed=seed)
         self._restore_initial_state()
-        self._activate_blocks(self._draw_n_blocks())
-        self.goal = np.zeros((self.n_scene_blocks, 3))
-        self.goal[: self.n_active] = self._sample_goal(self.n_active)
-        self._place_blocks()
-        mujoco.mj_forward(self.model, self.data)
+        if (
+            self.start_states is not None
+            and self.p_start_from_states > 0
+            and self.np_random.uniform() < self.p_start_from_states
+        ):
+            self._restore_saved_start()
+        else:
+            self._activate_blocks(self._draw_n_blocks())
+            self.goal = np.zeros((self.n_scene_blocks, 3))
+            self.goal[: self.n_active] = self._sample_goal(self.n_active)
+            self._place_blocks()
+            mujoco.mj_forward(self.model, self.data)
         self._elapsed_steps = 0
         obs = self._get_obs()
         if self.render_mode == "human":
