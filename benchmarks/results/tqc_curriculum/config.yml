@@ -1,0 +1,198 @@
+algo: tqc
+env: null
+curriculum:
+  stages:
+  - env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    name: 1 block, stack False (padded)
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 2
+    eval_env: FetchBlockConstruction_1Blocks_Block1OnlyReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 2
+    hyperparams:
+      train_freq: 2
+    max_steps: null
+    threshold: null
+    env_wrapper: null
+  - env: FetchBlockConstruction_1to2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    name: 1 or 2 blocks, stack True, partial stacks
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 2
+      p_start_at_goal: 0.5
+      gripper_away: false
+      supported_only: true
+      help_next_block: true
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 2
+    hyperparams: {}
+    max_steps: 150000
+    threshold: null
+    env_wrapper: null
+  - env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    name: 2 blocks, stack True, standard starts in 9/10
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 2
+      p_start_at_goal: 0.1
+      gripper_away: false
+      supported_only: true
+      help_next_block: true
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 2
+    hyperparams:
+      learning_rate: 0.0003
+    max_steps: null
+    threshold: null
+    env_wrapper: null
+  - env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    name: 2 blocks, stack True, batch 512 at 1e-4
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 2
+      p_start_at_goal: 0.1
+      gripper_away: false
+      supported_only: true
+      help_next_block: true
+    eval_env: FetchBlockConstruction_2Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 2
+    hyperparams:
+      batch_size: 512
+      learning_rate: 0.0001
+    max_steps: 100000
+    threshold: 0.95
+    env_wrapper: null
+  - env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    name: 3 blocks, stack False, standard starts in 3/4
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 3
+      p_start_at_goal: 0.25
+      gripper_away: false
+      help_next_block: true
+    eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 3
+    hyperparams:
+      learning_rate: 0.0003
+    max_steps: null
+    threshold: null
+    env_wrapper: null
+  - env: FetchBlockConstruction_2to3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    name: 2 or 3 blocks, stack True, block 0 at its goal in 3/10, top placed block
+      held in half
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 3
+      p_start_at_goal: 0.6
+      p_start_holding_top: 0.5
+      gripper_away: false
+      supported_only: true
+      help_next_block: true
+      held_penalty: 0.5
+      p_start_above_tower: 0.5
+    eval_env: FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 3
+    hyperparams:
+      learning_rate: 0.0003
+      gamma: 0.98
+    max_steps: null
+    threshold: null
+    env_wrapper: null
+  - env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    name: 4 blocks, stack False, standard starts in 3/4
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 4
+      p_start_at_goal: 0.25
+      gripper_away: false
+      help_next_block: true
+    eval_env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_FalseStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 4
+    hyperparams:
+      learning_rate: 0.0003
+    max_steps: null
+    threshold: null
+    env_wrapper: null
+  - env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    name: 4 blocks, stack True, standard starts in 3/4
+    env_kwargs:
+      p_start_in_gripper: 0.3
+      p_start_near_block: 0.4
+      max_blocks: 4
+      p_start_at_goal: 0.25
+      gripper_away: false
+      supported_only: true
+      help_next_block: true
+    eval_env: FetchBlockConstruction_4Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    eval_env_kwargs:
+      max_blocks: 4
+    hyperparams:
+      learning_rate: 0.0003
+    max_steps: null
+    threshold: null
+    env_wrapper: null
+  threshold: 0.9
+  eval_episodes: 100
+  eval_freq: 10000
+  keep_replay_buffer: true
+  ema_horizon: null
+  confirm_episodes: 200
+conf_file: /work/main/hyperparams/tqc.yml
+hyperparams:
+  n_timesteps: 300000.0
+  policy: GraphPolicy
+  learning_rate: 0.001
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.95
+  tau: 0.05
+  learning_starts: 1000
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: auto
+  target_entropy: auto
+  top_quantiles_to_drop_per_net: 2
+  replay_buffer_class: HerReplayBuffer
+  replay_buffer_kwargs: dict(n_sampled_goal=4, goal_selection_strategy='future')
+  policy_kwargs:
+    net_arch:
+    - 64
+    - 64
+    - 64
+    n_quantiles: 25
+    n_critics: 2
+    optimizer_kwargs:
+      fused: true
+    features_extractor_kwargs:
+      normalize_input: true
+      residual: true
+  env_kwargs:
+    p_start_in_gripper: 0.3
+    p_start_near_block: 0.4
+n_timesteps: 3000000
+n_envs: 1
+seed: 81
+device: auto
+env_kwargs:
+  p_start_in_gripper: 0.3
+  p_start_near_block: 0.4
+eval_env_kwargs: {}
+save_freq: 10000
+keep_checkpoints: 3
+trained_agent: null
+replay_buffer: null
+start_stage: 0
