@@ -143,13 +143,16 @@ class StartStates:
         if missing:
             raise ValueError(f"start_states: {path!r} lacks {', '.join(missing)}; is it a start-states file?")
         unknown = np.full(len(fields["state"]), -1)
-        return cls(
-            fields["state"],
-            fields["goal"],
-            fields["n_blocks"],
-            fields.get("seed", unknown),
-            fields.get("step", unknown),
-        )
+        try:
+            return cls(
+                fields["state"],
+                fields["goal"],
+                fields["n_blocks"],
+                fields.get("seed", unknown),
+                fields.get("step", unknown),
+            )
+        except ValueError as error:  # name the file in the field's error
+            raise ValueError(f"{path!r}: {error}") from error
 
     def check_scene(
         self, source: str, model: mujoco.MjModel, n_scene_blocks: int, n_blocks_range: Tuple[int, int]

@@ -147,5 +147,9 @@ def test_bad_input_is_a_one_line_error(tmp_path):
     np.savez(partial, state=np.zeros((1, 3)))
     with pytest.raises(ValueError, match="lacks goal, n_blocks"):
         FetchBlockConstructionEnv(**THREE, start_states=str(partial), p_start_from_states=0.5)
+    short = tmp_path / "short.npz"
+    np.savez(short, state=np.zeros((2, 350)), goal=np.zeros((2, 3, 3)), n_blocks=np.array([3]))
+    with pytest.raises(ValueError, match="short.npz.*n_blocks must have 2 entries"):
+        FetchBlockConstructionEnv(**THREE, start_states=str(short), p_start_from_states=0.5)
     with pytest.raises(ValueError, match="p_start_from_states"):
         FetchBlockConstructionEnv(**THREE, start_states=str(path), p_start_from_states=1.5)
