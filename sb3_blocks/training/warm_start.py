@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any, Optional, Type
+from typing import Any, Dict, Optional, Type
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_blocks.models.algorithms import algorithms, load_networks, saved_algorithm
+from sb3_blocks.models.widening import widen_moments, widen_state_dict, widened_parameters
 from sb3_blocks.resources import ResourceError, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import ConfigError
@@ -41,19 +42,31 @@ def _is_new_parameter(name: str) -> bool:
     return name.rsplit(".", 1)[-1] in NEW_PARAMETER_SUFFIXES
 
 
-def _load_policy(source: Any, target: Any) -> None:
-    missing, unexpected = target.load_state_dict(source.state_dict(), strict=False)
+def _load_policy(source: Any, target: Any) -> Dict[str, int]:
+    """Load ``source``'s weights into ``target``, widened where ``target``'s MLP heads are
+    wider (:mod:`~sb3_blocks.models.widening`); returns the widened parameters."""
+    widened = widened_parameters(source, target)
+    state = widen_state_dict(source, target) if widened else source.state_dict()
+    missing, unexpected = target.load_state_dict(state, strict=False)
     wrong = [key for key in missing if not _is_new_parameter(key)] + list(unexpected)
     if wrong:
         raise KeyError(f"state dict keys that do not match: {', '.join(wrong[:5])}")
+    return widened
 
 
 def _load_optimizer(source: Any, target: Any, source_module: Any, target_module: Any) -> None:
     """Optimizer state by parameter name, so that a target with extra (new) parameters gets
-    the source's moments for every parameter they share and fresh ones for the others."""
-    source_names = [name for name, _ in source_module.named_parameters()]
-    target_names = [name for name, _ in target_module.named_parameters()]
-    if source_names == target_names:
+    the source's moments for every parameter they share and fresh ones for the others, and a
+    widened parameter its old moments in the old entries (:func:`~sb3_blocks.models.widening.widen_moments`)."""
+    source_params = dict(source_module.named_parameters())
+    target_params = dict(target_module.named_parameters())
+    source_names, target_names = list(source_params), list(target_params)
+    shapes_differ = any(
+        tuple(source_params[name].shape) != tuple(target_params[name].shape)
+        for name in source_names
+        if name in target_params
+    )
+    if source_names == target_names and not shapes_differ:
         target.load_state_dict(source.state_dict())
         return
     extra = [name for name in target_names if name not in source_names]
@@ -61,23 +74,38 @@ def _load_optimizer(source: Any, target: Any, source_module: Any, target_module:
         raise KeyError(f"optimizer parameters that do not match: {sorted(set(source_names) ^ set(target_names))[:5]}")
     state = source.state_dict()
     if len(state["param_groups"]) != 1 or len(target.param_groups) != 1:
-        raise KeyError("cannot map optimizer state with several parameter groups onto new parameters")
+        raise KeyError("cannot map optimizer state with several parameter groups onto new or wider parameters")
     index = {name: i for i, name in enumerate(source_names)}
-    remapped = {
-        new: state["state"][index[name]] for new, name in enumerate(target_names) if index.get(name) in state["state"]
-    }
+    remapped = {}
+    for new, name in enumerate(target_names):
+        moments = state["state"].get(index.get(name, -1))
+        if moments is None:
+            continue
+        old_shape, new_shape = tuple(source_params[name].shape), tuple(target_params[name].shape)
+        remapped[new] = moments if old_shape == new_shape else widen_moments(moments, old_shape, new_shape)
     group = dict(state["param_groups"][0], params=list(range(len(target_names))))
     target.load_state_dict({"state": remapped, "param_groups": [group]})
 
 
-def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
+def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> Dict[str, int]:
     """Copy everything a save holds (policy with target networks, every optimizer, alpha)
     and the counters from ``source`` to ``target`` (e.g. a model built for another N).
 
     The target's policy may have parameters the source's lacks if they are new zero gates
     (:data:`NEW_PARAMETER_SUFFIXES`, ``residual="gated"``): they keep their initial values
     and start with fresh optimizer moments, so a model trained without residual rounds goes
-    on, with the same function, in a run that has them."""
+    on, with the same function, in a run that has them.  Its MLP heads may be wider (a
+    larger ``net_arch``): the weights are widened so that it computes the same function
+    (:mod:`~sb3_blocks.models.widening`), the Adam moments with them.
+
+    :param source: the model whose state is copied
+    :param target: the model that receives it
+    :return: the target's widened policy parameters (name: output dimension), empty when
+        the shapes match
+    :raises KeyError: for parameters that match by neither name nor rule
+    :raises ValueError: for shapes that differ other than by wider MLP heads
+    """
+    widened: Dict[str, int] = {}
     state_dicts, variables = source._get_torch_save_params()
     for name in state_dicts:
         src: Any = source
@@ -85,7 +113,7 @@ def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
         for part in name.split("."):
             src, dst = getattr(src, part), getattr(dst, part)
         if name == "policy":
-            _load_policy(src, dst)
+            widened = _load_policy(src, dst)
         elif name.endswith(".optimizer"):
             owner = name.rsplit(".", 1)[0]
             _load_optimizer(src, dst, getattr(source, owner), getattr(target, owner))
@@ -95,6 +123,7 @@ def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
         getattr(target, name).data.copy_(getattr(source, name).data)
     for name in ("num_timesteps", "_n_updates", "_episode_num"):
         setattr(target, name, getattr(source, name))
+    return widened
 
 
 def trained_agent_path(path: Optional[str]) -> Optional[Path]:
@@ -118,7 +147,7 @@ def trained_agent_path(path: Optional[str]) -> Optional[Path]:
     )
 
 
-def transfer_actor(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
+def transfer_actor(source: BaseAlgorithm, target: BaseAlgorithm) -> Dict[str, int]:
     """Copy the actor (weights, running statistics, optimizer state) and the entropy
     coefficient (with its optimizer, where both learn it) from ``source`` to ``target``, two
     algorithms with squashed-Gaussian actors of the same architecture (SAC and TQC); the
@@ -126,9 +155,12 @@ def transfer_actor(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
 
     :param source: the model whose actor is copied
     :param target: the model that receives it
+    :return: the target actor's widened parameters (a wider ``net_arch``; see
+        :func:`transfer_state`), empty when the shapes match
     :raises KeyError: when the actors' parameters differ
+    :raises ValueError: for shapes that differ other than by wider MLP heads
     """
-    _load_policy(source.actor, target.actor)  # type: ignore[attr-defined]
+    widened = _load_policy(source.actor, target.actor)  # type: ignore[attr-defined]
     _load_optimizer(source.actor.optimizer, target.actor.optimizer, source.actor, target.actor)  # type: ignore[attr-defined]
     source_coef, target_coef = getattr(source, "log_ent_coef", None), getattr(target, "log_ent_coef", None)
     if source_coef is not None and target_coef is not None:
@@ -137,6 +169,7 @@ def transfer_actor(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
         target_optimizer = getattr(target, "ent_coef_optimizer", None)
         if source_optimizer is not None and target_optimizer is not None:
             target_optimizer.load_state_dict(source_optimizer.state_dict())
+    return widened
 
 
 def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm], device: str) -> Optional[str]:
@@ -150,6 +183,10 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     (:func:`transfer_actor`); the critics start fresh, so such a run wants
     ``critic_warmup_steps`` and a replay buffer (``--replay-buffer``) to fit them on first.
 
+    A run whose ``net_arch`` is wider than the saved model's starts from the saved model's
+    function: its MLP heads are widened with the new units' outgoing weights at 0
+    (:mod:`~sb3_blocks.models.widening`), and a line says so.
+
     Security: the model zip is a pickle, and loading it runs the code it holds; start only
     from models you trust.
 
@@ -157,7 +194,8 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
     :param path: the saved model's zip
     :param algo_class: the run's algorithm
     :param device: torch device to load onto
-    :return: a line saying what was taken when only the actor was, else None
+    :return: a line saying what was taken when only the actor was, or what was widened,
+        else None
     :raises ConfigError: when the zip cannot be loaded or does not fit ``model``'s policy
     """
     try:
@@ -176,10 +214,7 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
             f"cannot load trained agent {path} as {algo_class.__name__}: {type(error).__name__}: {first}"
         ) from error
     try:
-        if actor_only:
-            transfer_actor(source, model)
-        else:
-            transfer_state(source, model)
+        widened = transfer_actor(source, model) if actor_only else transfer_state(source, model)
     except (RuntimeError, AttributeError, KeyError, ValueError) as error:
         first = str(error).strip().splitlines()[0] if str(error).strip() else ""
         raise ConfigError(
@@ -187,13 +222,19 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
             f"policy that is not N-independent, the number of blocks differ): {type(error).__name__}: {first}"
         ) from error
     model.num_timesteps = model._n_updates = model._episode_num = 0
-    if not actor_only:
-        return None
-    return (
-        f"trained agent {path} is a {source_class.__name__} model: this {algo_class.__name__} run takes its actor, "
-        "the actor's optimizer state and the entropy coefficient; its critics start fresh "
-        f"(critic_warmup_steps: {getattr(model, 'critic_warmup_steps', 0)})"
-    )
+    lines = []
+    if actor_only:
+        lines.append(
+            f"trained agent {path} is a {source_class.__name__} model: this {algo_class.__name__} run takes its "
+            "actor, the actor's optimizer state and the entropy coefficient; its critics start fresh "
+            f"(critic_warmup_steps: {getattr(model, 'critic_warmup_steps', 0)})"
+        )
+    if widened:
+        lines.append(
+            f"trained agent {path} has narrower MLP heads than this run's net_arch: {len(widened)} parameters "
+            "widened, the new units' outgoing weights at 0, so the run starts from the same function"
+        )
+    return "; ".join(lines) or None
 
 
 def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> int:

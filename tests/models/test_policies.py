@@ -336,5 +336,5 @@ def test_a_model_without_residual_goes_on_with_gated_residual_rounds_unchanged()
     mean_pooling = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], pooling="mean"))
     with pytest.raises(KeyError, match="state dict keys that do not match: .*pool.gate.weight"):
         transfer_state(target, _her_model(policy_kwargs=mean_pooling))  # other keys than new gates
-    with pytest.raises(RuntimeError, match="size mismatch"):
-        transfer_state(target, _her_model(policy_kwargs=dict(TINY, net_arch=[8])))
+    with pytest.raises(ValueError, match=r"cannot widen actor.latent_pi.0.weight from \[16, 16\] to \[8, 16\]"):
+        transfer_state(target, _her_model(policy_kwargs=dict(TINY, net_arch=[8])))  # narrower
