@@ -20,7 +20,10 @@ Variants:
   ``graph-unfused`` (``fuse_critics=False``), ``graph-pyg`` (torch-geometric layers),
   ``graph-compile`` (``compile_networks=True``; compilation happens during the warm-up),
   ``graph-norm`` (``normalize_input=True``), ``graph-adam`` (``fused=False``: PyTorch's
-  per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam).  Every ``graph*`` variant but
+  per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam), ``graph-yml``
+  (``hyperparams/sac.yml``'s network: input normalisation and residual rounds) and
+  ``graph-yml128`` / ``graph-yml256`` (the same with ``net_arch`` ``[128] * 3`` /
+  ``[256] * 3`` instead of ``[64] * 3``).  Every ``graph*`` variant but
   ``graph-sb3`` runs GraphSAC's step.
 
 It prints a markdown table (ms per gradient step, and each variant's rate relative to the
@@ -65,6 +68,9 @@ VARIANTS = (
     "graph-norm",
     "graph-adam",
     "mlp-fused",
+    "graph-yml",
+    "graph-yml128",
+    "graph-yml256",
 )
 
 
@@ -85,10 +91,13 @@ def _variant_args(name: str) -> Dict:
         kwargs = dict(features_extractor_kwargs=dict(backend="pyg"))
     elif name == "graph-compile":
         kwargs = dict(compile_networks=True)
-    elif name == "graph-norm":  # the shipped hyperparams/sac.yml setting
+    elif name == "graph-norm":  # input normalisation alone
         kwargs = dict(features_extractor_kwargs=dict(normalize_input=True))
     elif name == "graph-adam":  # PyTorch's per-tensor CPU Adam instead of the policy's fused default
         kwargs = dict(optimizer_kwargs=dict(fused=False))
+    elif name in ("graph-yml", "graph-yml128", "graph-yml256"):  # sac.yml's network; wider MLP heads
+        width = int(name[len("graph-yml") :] or 64)
+        kwargs = dict(net_arch=[width] * 3, features_extractor_kwargs=dict(normalize_input=True, residual=True))
     elif name not in ("graph", "graph-torch", "graph-sb3"):  # graph-torch: the same policy, another kernel (_kernel)
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)
