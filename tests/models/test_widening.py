@@ -86,7 +86,7 @@ def test_a_run_with_a_wider_net_arch_starts_from_the_saved_models_function(tmp_p
     target = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=WIDE, seed=1)
     taken = start_from(target, tmp_path / "narrow.zip", GraphSAC, "cpu")
     assert taken is not None and "narrower MLP heads" in taken and "same function" in taken, taken
-    assert "actor" not in taken.split("narrow.zip")[0]
+    assert "critics start fresh" not in taken  # the whole state was taken, not the actor alone
     assert target.actor.latent_pi[0].weight.shape == (40, 16) and target.critic.q_net.head[2].weight.shape == (
         2,
         40,
