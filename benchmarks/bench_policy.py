@@ -23,7 +23,8 @@ Variants:
   per-tensor Adam), ``mlp-fused`` (the MLP with fused Adam), ``graph-yml``
   (``hyperparams/sac.yml``'s network: input normalisation and residual rounds) and
   ``graph-yml128`` / ``graph-yml256`` (the same with ``net_arch`` ``[128] * 3`` /
-  ``[256] * 3`` instead of ``[64] * 3``).  Every ``graph*`` variant but
+  ``[256] * 3`` instead of ``[64] * 3``), ``graph-gnn128`` (``sac.yml``'s network with a
+  graph network of ``embed_dim`` 128 instead of 64, the MLP heads ``[64] * 3``).  Every ``graph*`` variant but
   ``graph-sb3`` runs GraphSAC's step.
 
 It prints a markdown table (ms per gradient step, and each variant's rate relative to the
@@ -71,6 +72,7 @@ VARIANTS = (
     "graph-yml",
     "graph-yml128",
     "graph-yml256",
+    "graph-gnn128",
 )
 
 
@@ -98,6 +100,10 @@ def _variant_args(name: str) -> Dict:
     elif name in ("graph-yml", "graph-yml128", "graph-yml256"):  # sac.yml's network; wider MLP heads
         width = int(name[len("graph-yml") :] or 64)
         kwargs = dict(net_arch=[width] * 3, features_extractor_kwargs=dict(normalize_input=True, residual=True))
+    elif name == "graph-gnn128":  # sac.yml's network with a wider graph network
+        kwargs = dict(
+            net_arch=[64] * 3, features_extractor_kwargs=dict(normalize_input=True, residual=True, embed_dim=128)
+        )
     elif name not in ("graph", "graph-torch", "graph-sb3"):  # graph-torch: the same policy, another kernel (_kernel)
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return dict(policy=GraphSACPolicy, policy_kwargs=kwargs)

@@ -135,6 +135,21 @@ def parser() -> argparse.ArgumentParser:
         "this run's reward",
     )
     p.add_argument(
+        "--distill-steps",
+        type=int,
+        default=0,
+        metavar="K",
+        help="with -i and --replay-buffer: distil the -i model's actor and critics into this run's networks "
+        "(e.g. another graph-network width) for K steps on the buffer, save RUN_DIR/distilled_model.zip, "
+        "then train (default 0: load the weights instead)",
+    )
+    p.add_argument(
+        "--distill-lr",
+        type=float,
+        default=1e-3,
+        help="Adam's initial step size for --distill-steps, decayed linearly to a tenth (default 1e-3)",
+    )
+    p.add_argument(
         "--start-stage",
         type=int,
         default=0,

@@ -72,6 +72,7 @@ from sb3_blocks.training.population import PopulationAveraging
 from sb3_blocks.training.progress import DEFAULT_INTERVAL, ProgressCallback
 from sb3_blocks.training.slots import widen_buffer, widening_problem
 from sb3_blocks.training.warm_start import (
+    distill_from,
     hand_over,
     load_buffer,
     replay_buffer_path,
@@ -83,6 +84,9 @@ from sb3_blocks.training.warm_start import (
 #: The folder of the default config files: a checkout's top-level ``hyperparams/``, else
 #: the copy installed with the package (see :mod:`sb3_blocks.resources`).
 HYPERPARAMS_DIR = hyperparams_dir()
+
+#: The model a run started with ``distill_steps`` saves right after distillation.
+DISTILLED_FILE = "distilled_model.zip"
 #: The default curriculum, relative to :data:`HYPERPARAMS_DIR`.
 DEFAULT_CURRICULUM = "curriculum/paper.yml"
 
@@ -142,6 +146,14 @@ class TrainArgs:
         action spaces must be the first stage's, and a HER buffer relabels its stored episodes
         with this run's reward; its unfinished last episode is ended there.  Not with ``resume``,
         which loads the run's own buffer.  A pickle: load only trusted ones
+    :param distill_steps: with ``trained_agent`` and ``replay_buffer``: instead of loading the
+        trained agent's weights, distil its actor and critics into this run's networks for
+        this many gradient steps on the buffer's batches
+        (:mod:`~sb3_blocks.training.distillation`), then train from there; for networks the
+        saved weights do not fit (another graph-network width, core or depth).  The distilled
+        model is saved as ``distilled_model.zip`` in the run folder.  0 (default): off
+    :param distill_lr: Adam's initial step size for ``distill_steps`` (decayed linearly to a
+        tenth)
     :param start_stage: index of the curriculum stage the run begins with (the earlier ones
         are recorded as skipped in the stage history)
     :param save_video: write an mp4 of the deterministic policy at each stage end
@@ -183,6 +195,8 @@ class TrainArgs:
     resume: Optional[str] = None
     trained_agent: Optional[str] = None
     replay_buffer: Optional[str] = None
+    distill_steps: int = 0
+    distill_lr: float = 1e-3
     start_stage: int = 0
     save_video: bool = False
     ema_horizon: Optional[float] = None
@@ -822,6 +836,16 @@ def _split_run_keys(resolved: Dict[str, Any]) -> Tuple[Dict[str, Any], Dict[str,
     return resolved, run
 
 
+def _check_distillation(args: TrainArgs, trained_agent: Optional[Path], replay_buffer: Optional[Path]) -> None:
+    steps, rate = args.distill_steps, args.distill_lr
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ConfigError(f"--distill-steps must be an integer >= 0 (0: off), got {steps!r}")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate < float("inf"):
+        raise ConfigError(f"--distill-lr must be a number > 0, got {rate!r}")
+    if steps and (trained_agent is None or replay_buffer is None):
+        raise ConfigError("--distill-steps distils the model given with -i on the states of --replay-buffer: give both")
+
+
 def start(args: TrainArgs) -> Trainer:
     """Validate everything, then create the run folder and the model."""
     algos = algorithms()
@@ -844,6 +868,7 @@ def start(args: TrainArgs) -> Trainer:
         )
     trained_agent = trained_agent_path(args.trained_agent)
     replay_buffer = replay_buffer_path(args.replay_buffer)
+    _check_distillation(args, trained_agent, replay_buffer)
     hyperparams = _split_hyperparams(args, select_entry(data, stages[args.start_stage], conf_file), algo_class)
     resolved, run_keys = _split_run_keys(resolve(hyperparams, algo_class))
     n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else run_keys.get("n_timesteps", 100_000))
@@ -883,12 +908,19 @@ def start(args: TrainArgs) -> Trainer:
         trainer._open_envs()
         assert trainer.env is not None
         trainer.model = trainer.new_model(trainer.env)
-        if trained_agent is not None:
+        if trained_agent is not None and not args.distill_steps:
             taken = start_from(trainer.model, trained_agent, algo_class, args.device)
             if taken:
                 trainer._log(taken)
         if replay_buffer is not None:
             trainer._log_recomputed(load_buffer(trainer.model, replay_buffer), trainer.model.replay_buffer.size())
+        if trained_agent is not None and args.distill_steps:
+            trainer._log(f"distilling {trained_agent} into this run's networks for {args.distill_steps} steps")
+            report = distill_from(
+                trainer.model, trained_agent, algo_class, args.device, args.distill_steps, args.distill_lr, trainer._log
+            )
+            trainer._log(report.line())
+            trainer.model.save(run_dir / DISTILLED_FILE)
     except Exception:
         trainer.close()
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -909,6 +941,8 @@ def start(args: TrainArgs) -> Trainer:
         "keep_checkpoints": args.keep_checkpoints,
         "trained_agent": None if trained_agent is None else str(trained_agent),
         "replay_buffer": None if replay_buffer is None else str(replay_buffer),
+        "distill_steps": args.distill_steps,
+        "distill_lr": args.distill_lr,
         "start_stage": args.start_stage,
     }
     with open(run_dir / "config.yml", "w") as file:
@@ -932,6 +966,8 @@ def resume(args: TrainArgs) -> Trainer:
     run_dir = Path(args.resume or "")
     if args.replay_buffer is not None:
         raise ConfigError("--replay-buffer starts a new run; --resume loads the run's own buffer")
+    if args.distill_steps:
+        raise ConfigError("--distill-steps starts a new run; --resume continues the run's own networks")
     if not run_dir.is_dir():
         raise ConfigError(f"resume folder not found: {run_dir}")
     config_path = run_dir / "config.yml"

@@ -9,6 +9,9 @@
   spaces (widened to more block slots where the env's are padded), and :func:`hand_over`,
   which carries a HER buffer into a new env (also at a stage advance), its stored rewards
   recomputed under the new env's reward (:func:`recompute_rewards`);
+* :func:`distill_from` (``-i`` with ``--distill-steps``): a saved model's actor and critics
+  distilled into the run's networks of another architecture on the run's buffer
+  (:mod:`~sb3_blocks.training.distillation`);
 * :func:`trained_agent_path` and :func:`replay_buffer_path`: what the two CLI arguments name.
 """
 
@@ -16,7 +19,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any, Dict, Optional, Type
+from typing import Any, Callable, Dict, Optional, Type
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -31,6 +34,7 @@ from sb3_blocks.models.widening import widen_moments, widen_state_dict, widened_
 from sb3_blocks.resources import ResourceError, model_argument
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import ConfigError
+from sb3_blocks.training.distillation import DistillationReport, distill
 from sb3_blocks.training.slots import widen_buffer, widening_problem
 
 #: Parameters a target may have that its source lacks: they keep their initial values (the
@@ -219,7 +223,8 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
         first = str(error).strip().splitlines()[0] if str(error).strip() else ""
         raise ConfigError(
             f"trained agent {path} does not fit this run's policy (policy class, policy_kwargs or, for a "
-            f"policy that is not N-independent, the number of blocks differ): {type(error).__name__}: {first}"
+            f"policy that is not N-independent, the number of blocks differ): {type(error).__name__}: {first}; "
+            "to start networks of another architecture from it, distil it (--distill-steps with --replay-buffer)"
         ) from error
     model.num_timesteps = model._n_updates = model._episode_num = 0
     lines = []
@@ -235,6 +240,51 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
             "widened, the new units' outgoing weights at 0, so the run starts from the same function"
         )
     return "; ".join(lines) or None
+
+
+def distill_from(
+    model: BaseAlgorithm,
+    path: Path,
+    algo_class: Type[BaseAlgorithm],
+    device: str,
+    steps: int,
+    learning_rate: float = 1e-3,
+    log: Optional[Callable[[str], None]] = None,
+) -> DistillationReport:
+    """Distil the saved model at ``path`` into ``model``'s networks on ``model``'s replay
+    buffer (:func:`~sb3_blocks.training.distillation.distill`): for a run whose networks the
+    saved weights do not fit.  Load the buffer first.
+
+    Security: the model zip is a pickle, and loading it runs the code it holds.
+
+    :param model: the new run's model, with its replay buffer filled
+    :param path: the saved model's zip, of the run's algorithm
+    :param algo_class: the run's algorithm
+    :param device: torch device to load onto
+    :param steps: distillation steps
+    :param learning_rate: distillation's initial Adam step size
+    :param log: called with progress lines
+    :return: the distillation's report
+    :raises ConfigError: when the zip cannot be loaded, is another algorithm's, or cannot be
+        distilled into ``model`` (another action space or number of critic outputs)
+    """
+    source_class = algorithms().get(saved_algorithm(path) or "", algo_class)
+    if not issubclass(algo_class, source_class) and not issubclass(source_class, algo_class):
+        raise ConfigError(
+            f"--distill-steps distils a model of the run's algorithm; {path} is a {source_class.__name__} model, "
+            f"the run's is {algo_class.__name__}"
+        )
+    try:
+        teacher = load_networks(source_class, path, device)
+    except Exception as error:
+        first = str(error).splitlines()[0] if str(error) else ""
+        raise ConfigError(f"cannot load trained agent {path}: {type(error).__name__}: {first}") from error
+    try:
+        report = distill(teacher, model, steps=steps, learning_rate=learning_rate, log=log)
+    except ValueError as error:
+        raise ConfigError(f"cannot distil {path} into this run's model: {error}") from error
+    model.num_timesteps = model._n_updates = model._episode_num = 0
+    return report
 
 
 def hand_over(buffer: HerReplayBuffer, env: VecEnv) -> int:
@@ -372,6 +422,7 @@ def load_buffer(model: BaseAlgorithm, path: Path) -> int:
 
 __all__ = [
     "NEW_PARAMETER_SUFFIXES",
+    "distill_from",
     "hand_over",
     "load_buffer",
     "recompute_rewards",
