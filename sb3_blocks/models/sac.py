@@ -49,6 +49,14 @@ passed through the networks in evaluation mode, so that it does not enter the in
 statistics.  Logged: ``train/bc_loss``, ``train/bc_kept`` (the share the Q-filter kept) and
 ``train/bc_demos`` (demonstrated transitions in the buffer).
 
+**A teacher** (``teacher``, a model zip's path; default None: off).  With a teacher and
+``teacher_coef > 0`` each actor update adds :class:`~sb3_blocks.models.teacher.TeacherTerm`'s
+KL from the teacher's Gaussian to the actor's on the batch's states, weighted by
+``teacher_coef`` decaying linearly to 0 over ``teacher_steps`` updates (0: constant):
+*kickstarting* a student, e.g. one distilled into another architecture, on the states it
+reaches itself.  The model saves the path; the teacher's policy is loaded when first needed.
+Logged: ``train/teacher_kl`` (the unweighted KL) and ``train/teacher_coef``.
+
 Usage::
 
     from sb3_blocks.models import GraphSAC
@@ -78,6 +86,7 @@ from torch import Tensor
 from sb3_blocks.models.demos import DemoIndex, q_filtered_bc_loss
 from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.policies import GraphSACPolicy
+from sb3_blocks.models.teacher import TeacherTerm
 
 
 def checked_warmup_steps(value: Any) -> int:
@@ -152,10 +161,15 @@ class GraphSAC(ExecutedActionMixin, SAC):
     :param bc_batch_size: demonstrated transitions per actor update when ``bc_coef > 0``
     :param bc_q_filter: clone a demonstrated action only where the critics rate it above the
         actor's own (True, the default); False clones every one
+    :param teacher: a trained model's zip whose policy the actor is pulled toward (see the
+        module docstring); None (the default): no teacher
+    :param teacher_coef: the teacher term's initial weight (> 0 with a teacher)
+    :param teacher_steps: updates over which that weight decays linearly to 0 (0: constant)
     :param kwargs: keyword arguments of :class:`stable_baselines3.SAC`
     :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer,
         ``warmup_actions`` is neither ``"random"`` nor ``"policy"``, ``bc_coef`` is negative
-        or ``bc_batch_size`` is not a positive integer
+        or ``bc_batch_size`` is not a positive integer, or for a teacher's weight that is not
+        a number > 0 or a negative ``teacher_steps``
     :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
         to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
     """
@@ -174,6 +188,9 @@ class GraphSAC(ExecutedActionMixin, SAC):
         bc_coef: float = 0.0,
         bc_batch_size: int = 128,
         bc_q_filter: bool = True,
+        teacher: Optional[str] = None,
+        teacher_coef: float = 1.0,
+        teacher_steps: int = 0,
         **kwargs: Any,
     ) -> None:
         if warmup_actions not in WARMUP_ACTIONS:
@@ -188,11 +205,30 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.bc_batch_size = int(bc_batch_size)
         self.bc_q_filter = bool(bc_q_filter)
         self.demo_index = DemoIndex()
+        self.teacher = None if teacher is None else str(teacher)
+        self.teacher_coef = teacher_coef
+        self.teacher_steps = teacher_steps
+        self.teacher_term: Optional[TeacherTerm] = None
+        self._teacher_term()  # checks the settings
         super().__init__(*args, **kwargs)
 
     def _excluded_save_params(self) -> List[str]:
-        """SB3's, and the demonstration index (rebuilt from the buffer's infos)."""
-        return [*super()._excluded_save_params(), "demo_index"]
+        """SB3's, the demonstration index (rebuilt from the buffer's infos) and the loaded
+        teacher (the model keeps its path)."""
+        return [*super()._excluded_save_params(), "demo_index", "teacher_term"]
+
+    def _teacher_term(self) -> Optional[TeacherTerm]:
+        """The teacher term of the current settings (built again when they changed, e.g. after
+        ``load``, which restores the settings but not the loaded teacher); None without one."""
+        teacher = getattr(self, "teacher", None)
+        if teacher is None:
+            self.teacher_term = None
+            return None
+        term = getattr(self, "teacher_term", None)
+        if term is None or (term.path, term.coef, term.steps) != (str(teacher), self.teacher_coef, self.teacher_steps):
+            term = TeacherTerm(teacher, self.teacher_coef, self.teacher_steps)
+            self.teacher_term = term
+        return term
 
     def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any) -> None:
         """Store the step as SB3 does (the executed action where an info reports one), and
@@ -230,6 +266,8 @@ class GraphSAC(ExecutedActionMixin, SAC):
                 raise ValueError(
                     f"bc_coef={self.bc_coef} needs GraphSAC's own step: set model.fast_train = True or bc_coef = 0"
                 )
+            if getattr(self, "teacher", None) is not None:
+                raise ValueError("a teacher needs GraphSAC's own step: set model.fast_train = True or teacher = None")
             super().train(gradient_steps, batch_size)
             return
         assert self.replay_buffer is not None, "train() needs a replay buffer (call learn() or _setup_model())"
@@ -247,6 +285,8 @@ class GraphSAC(ExecutedActionMixin, SAC):
         actor_losses, critic_losses = [], []
         bc_losses: List[float] = []
         bc_kept: List[float] = []
+        teacher = self._teacher_term()
+        teacher_kls: List[float] = []
 
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -255,9 +295,18 @@ class GraphSAC(ExecutedActionMixin, SAC):
                 self.actor.reset_noise()
             learn_actor = self._n_updates + gradient_step >= warmup
 
+            teacher_loss = None
             if learn_actor:
-                actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+                # SB3's Actor.action_log_prob, in its two parts: the Gaussian is the teacher term's
+                mean, log_std, dist_kwargs = self.actor.get_action_dist_params(replay_data.observations)
+                actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean, log_std, **dist_kwargs)
                 log_prob = log_prob.reshape(-1, 1)
+                if teacher is not None:
+                    teacher_loss = teacher.loss(
+                        replay_data.observations, mean, log_std, self._n_updates + gradient_step
+                    )
+                    if teacher_loss is not None:
+                        teacher_kls.append(teacher_loss.item() / teacher.coef_at(self._n_updates + gradient_step))
 
             ent_coef_loss = None
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
@@ -292,8 +341,16 @@ class GraphSAC(ExecutedActionMixin, SAC):
 
             if learn_actor:
                 bc_loss = self._bc_term(bc_kept) if self.bc_coef > 0 else None
+                extra = [term for term in (bc_loss, teacher_loss) if term is not None]
                 actor_losses.append(
-                    self._actor_step(replay_data.observations, actions_pi, log_prob, ent_coef, critic_params, bc_loss)
+                    self._actor_step(
+                        replay_data.observations,
+                        actions_pi,
+                        log_prob,
+                        ent_coef,
+                        critic_params,
+                        sum(extra[1:], extra[0]) if extra else None,
+                    )
                 )
                 if bc_loss is not None:
                     bc_losses.append(bc_loss.item())
@@ -310,6 +367,10 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if len(ent_coef_losses) > 0:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+        if teacher is not None:
+            self.logger.record("train/teacher_coef", teacher.coef_at(self._n_updates))
+            if teacher_kls:
+                self.logger.record("train/teacher_kl", np.mean(teacher_kls))
         if self.bc_coef > 0:
             self.logger.record("train/bc_demos", self.demo_index.count)
             if bc_losses:
@@ -342,8 +403,8 @@ class GraphSAC(ExecutedActionMixin, SAC):
     ) -> float:
         r"""One actor update, :math:`\alpha \log\pi(a|s) - \min_j Q_j(s, a)` with
         :math:`a \sim \pi(s)`, differentiated with respect to the action only (the critics
-        are frozen while it is recorded), plus ``bc_loss`` where given; returns the SAC part
-        of the loss (SB3's ``train/actor_loss``)."""
+        are frozen while it is recorded), plus ``bc_loss`` (the behaviour-cloning and teacher
+        terms) where given; returns the SAC part of the loss (SB3's ``train/actor_loss``)."""
         with frozen(critic_params):
             q_values_pi = torch.cat(self.critic(observations, actions_pi), dim=1)
         min_qf_pi, _ = torch.min(q_values_pi, dim=1, keepdim=True)

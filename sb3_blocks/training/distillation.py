@@ -42,6 +42,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from torch import Tensor
 
+from sb3_blocks.models.teacher import gaussian_kl
+
 
 @dataclasses.dataclass(frozen=True)
 class DistillationReport:
@@ -68,15 +70,6 @@ class DistillationReport:
             f"{self.actor_kl[1]:.4g}, critic MSE {self.critic_mse[0]:.4g} -> {self.critic_mse[1]:.4g} "
             f"(first / last steps); {self.statistics} running-statistics tensors copied"
         )
-
-
-def gaussian_kl(mean_p: Tensor, log_std_p: Tensor, mean_q: Tensor, log_std_q: Tensor) -> Tensor:
-    r""":math:`\mathrm{KL}(p \| q)` of diagonal Gaussians, summed over the last dimension.
-
-    Shapes: every input ``(B, D)``; output ``(B,)``.
-    """
-    var_p, var_q = torch.exp(2 * log_std_p), torch.exp(2 * log_std_q)
-    return (log_std_q - log_std_p + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5).sum(dim=-1)
 
 
 def critic_values(model: BaseAlgorithm, observations: Any, actions: Tensor) -> Tensor:
@@ -239,4 +232,4 @@ def distill(
     )
 
 
-__all__ = ["DistillationReport", "copy_statistics", "critic_values", "distill", "distillation_losses", "gaussian_kl"]
+__all__ = ["DistillationReport", "copy_statistics", "critic_values", "distill", "distillation_losses"]

@@ -9,10 +9,11 @@ import yaml
 
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.algorithms import load_networks
+from sb3_blocks.models.teacher import gaussian_kl
 from sb3_blocks.train import main
 from sb3_blocks.training import checkpoint as ckpt
 from sb3_blocks.training.config import ConfigError
-from sb3_blocks.training.distillation import distill, gaussian_kl
+from sb3_blocks.training.distillation import distill
 from sb3_blocks.training.trainer import DISTILLED_FILE, start
 from tests.models.helpers import TINY, _her_model
 from tests.training.helpers import ENV1, cli_args, tiny_args, write_conf
@@ -22,14 +23,6 @@ torch.set_num_threads(1)
 NORMALIZED = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], normalize_input=True))
 #: another graph-network width and depth: nothing of the teacher's weights fits
 WIDER = dict(net_arch=[24], features_extractor_kwargs=dict(embed_dim=32, n_rounds=1, heads=4, normalize_input=True))
-
-
-def test_gaussian_kl_is_zero_for_equal_gaussians_and_matches_the_closed_form():
-    mean, log_std = torch.tensor([[0.5, -1.0]]), torch.tensor([[0.0, -0.5]])
-    torch.testing.assert_close(gaussian_kl(mean, log_std, mean, log_std), torch.zeros(1))
-    # KL(N(0, 1) || N(1, 2^2)) = log 2 + (1 + 1) / 8 - 1/2 per dimension
-    kl = gaussian_kl(torch.zeros(1, 1), torch.zeros(1, 1), torch.ones(1, 1), torch.full((1, 1), 0.6931471805599453))
-    torch.testing.assert_close(kl, torch.tensor([0.6931471805599453 + 0.25 - 0.5]))
 
 
 def _gaps(teacher, student, obs, actions):

@@ -1,0 +1,87 @@
+"""A trained policy as a teacher of GraphSAC's actor (sb3_blocks.models.teacher, kickstarting)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from sb3_blocks.models import GraphSAC, GraphSACPolicy
+from sb3_blocks.models.algorithms import load_networks
+from sb3_blocks.models.teacher import TeacherTerm, gaussian_kl, load_policy
+from tests.models.helpers import TINY, _her_model
+
+torch.set_num_threads(1)
+
+
+def test_gaussian_kl_is_zero_for_equal_gaussians_and_matches_the_closed_form():
+    mean, log_std = torch.tensor([[0.5, -1.0]]), torch.tensor([[0.0, -0.5]])
+    torch.testing.assert_close(gaussian_kl(mean, log_std, mean, log_std), torch.zeros(1))
+    # KL(N(0, 1) || N(1, 2^2)) = log 2 + (1 + 1) / 8 - 1/2
+    kl = gaussian_kl(torch.zeros(1, 1), torch.zeros(1, 1), torch.ones(1, 1), torch.full((1, 1), math.log(2)))
+    torch.testing.assert_close(kl, torch.tensor([math.log(2) + 0.25 - 0.5]))
+
+
+def test_the_weight_decays_linearly_to_zero_or_stays():
+    assert [TeacherTerm("t.zip", 2.0, 100).coef_at(n) for n in (0, 50, 100, 150)] == [2.0, 1.0, 0.0, 0.0]
+    assert TeacherTerm("t.zip", 2.0).coef_at(10**6) == 2.0
+    with pytest.raises(ValueError, match="teacher_coef must be a finite number > 0 with a teacher, got 0"):
+        TeacherTerm("t.zip", 0)
+    with pytest.raises(ValueError, match="teacher_steps must be an integer >= 0"):
+        TeacherTerm("t.zip", 1.0, -1)
+    with pytest.raises(ValueError, match="teacher_coef must be"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="t.zip", teacher_coef=float("nan"))
+
+
+@pytest.fixture(scope="module")
+def teacher_zip(tmp_path_factory):
+    model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, learning_rate=3e-3)
+    model.learn(model.learning_starts + 150)
+    path = tmp_path_factory.mktemp("teacher") / "teacher.zip"
+    model.save(path)
+    return path
+
+
+def _kl_to(teacher_policy, student, obs):
+    with torch.no_grad():
+        mean_t, log_std_t, _ = teacher_policy.actor.get_action_dist_params(obs)
+        mean_s, log_std_s, _ = student.actor.get_action_dist_params(obs)
+    return float(gaussian_kl(mean_t, log_std_t, mean_s, log_std_s).mean())
+
+
+def test_load_policy_gives_the_saved_policy_frozen(teacher_zip):
+    policy = load_policy(teacher_zip)
+    saved = load_networks(GraphSAC, teacher_zip)
+    for name, value in saved.policy.state_dict().items():
+        assert torch.equal(policy.state_dict()[name], value), name
+    assert not any(p.requires_grad for p in policy.parameters()) and not policy.training
+
+
+def test_a_teacher_pulls_the_actor_toward_it_and_its_path_survives_save_and_load(teacher_zip, tmp_path):
+    teacher_policy = load_policy(teacher_zip)
+    students = {}
+    for coef in (None, 50.0):
+        kwargs = {} if coef is None else dict(teacher=str(teacher_zip), teacher_coef=coef, teacher_steps=10_000)
+        student = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY, seed=1, **kwargs)
+        student.learn(student.learning_starts + 120)
+        students[coef] = student
+    obs = students[None].replay_buffer.sample(64, env=None).observations
+    plain, taught = _kl_to(teacher_policy, students[None], obs), _kl_to(teacher_policy, students[50.0], obs)
+    assert taught < plain / 3, (plain, taught)
+    logged = students[50.0].logger.name_to_value
+    assert "train/teacher_kl" in logged and 0 < logged["train/teacher_coef"] < 50.0
+    students[50.0].save(tmp_path / "student.zip")
+    loaded = GraphSAC.load(tmp_path / "student.zip", env=students[50.0].get_env())
+    assert (loaded.teacher, loaded.teacher_coef, loaded.teacher_steps) == (str(teacher_zip), 50.0, 10_000)
+    assert loaded.teacher_term is None  # the teacher is not saved with the model: it is loaded again
+    loaded.replay_buffer = students[50.0].replay_buffer  # the buffer is not in the zip either
+    loaded.learn(20, reset_num_timesteps=False)
+    assert loaded.teacher_term is not None and loaded.teacher_term.path == str(teacher_zip)
+
+
+def test_a_teacher_needs_graph_sacs_step(teacher_zip):
+    model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher=str(teacher_zip))
+    model.fast_train = False
+    with pytest.raises(ValueError, match="a teacher needs GraphSAC's own step"):
+        model.learn(model.learning_starts + 5)
