@@ -55,6 +55,10 @@ KL from the teacher's Gaussian to the actor's on the batch's states, weighted by
 ``teacher_coef`` decaying linearly to 0 over ``teacher_steps`` updates (0: constant):
 *kickstarting* a student, e.g. one distilled into another architecture, on the states it
 reaches itself.  The model saves the path; the teacher's policy is loaded when first needed.
+``teacher_warmup_steps`` (default 0) makes the first updates pure imitation: below it the
+actor learns the teacher term alone (SAC's actor loss, whose gradient comes from critics
+that have not yet seen the student's data, is left out) and the entropy coefficient keeps
+its value, while the critics learn as usual on the data of a policy close to the teacher.
 Logged: ``train/teacher_kl`` (the unweighted KL) and ``train/teacher_coef``.
 
 Usage::
@@ -99,6 +103,29 @@ def checked_warmup_steps(value: Any) -> int:
         raise ValueError(f"critic_warmup_steps must be an integer >= 0, got {value!r}")
     if value < 0:
         raise ValueError(f"critic_warmup_steps must be >= 0 (0 turns the warm-up off), got {value}")
+    return int(value)
+
+
+def checked_teacher_warmup(value: Any, teacher: Optional[str], teacher_steps: int) -> int:
+    """``teacher_warmup_steps`` as an int (GraphSAC's argument).
+
+    :param value: the argument
+    :param teacher: the teacher's path (None: no teacher)
+    :param teacher_steps: updates over which the teacher's weight decays to 0 (0: constant)
+    :raises ValueError: if it is not an integer >= 0, is > 0 without a teacher, or is not
+        below a ``teacher_steps`` > 0 (the teacher's weight would reach 0 in the warm-up)
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"teacher_warmup_steps must be an integer >= 0 (0 turns it off), got {value!r}")
+    if value > 0 and teacher is None:
+        raise ValueError(
+            f"teacher_warmup_steps={value} needs a teacher: set teacher to a model zip or the warm-up to 0"
+        )
+    if value > 0 and 0 < teacher_steps <= value:
+        raise ValueError(
+            f"teacher_warmup_steps={value} must be below teacher_steps={teacher_steps}, "
+            "over which the teacher's weight decays to 0"
+        )
     return int(value)
 
 
@@ -165,11 +192,14 @@ class GraphSAC(ExecutedActionMixin, SAC):
         module docstring); None (the default): no teacher
     :param teacher_coef: the teacher term's initial weight (> 0 with a teacher)
     :param teacher_steps: updates over which that weight decays linearly to 0 (0: constant)
+    :param teacher_warmup_steps: number of first updates in which the actor learns the
+        teacher term alone (see the module docstring); 0 (the default): SAC's loss throughout
     :param kwargs: keyword arguments of :class:`stable_baselines3.SAC`
     :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer,
         ``warmup_actions`` is neither ``"random"`` nor ``"policy"``, ``bc_coef`` is negative
         or ``bc_batch_size`` is not a positive integer, or for a teacher's weight that is not
-        a number > 0 or a negative ``teacher_steps``
+        a number > 0 or a negative ``teacher_steps``, or a ``teacher_warmup_steps`` that is
+        negative, set without a teacher, or not below a ``teacher_steps`` > 0
     :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
         to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
     """
@@ -191,6 +221,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         teacher: Optional[str] = None,
         teacher_coef: float = 1.0,
         teacher_steps: int = 0,
+        teacher_warmup_steps: int = 0,
         **kwargs: Any,
     ) -> None:
         if warmup_actions not in WARMUP_ACTIONS:
@@ -210,6 +241,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.teacher_steps = teacher_steps
         self.teacher_term: Optional[TeacherTerm] = None
         self._teacher_term()  # checks the settings
+        self.teacher_warmup_steps = checked_teacher_warmup(teacher_warmup_steps, self.teacher, teacher_steps)
         super().__init__(*args, **kwargs)
 
     def _excluded_save_params(self) -> List[str]:
@@ -256,6 +288,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         :param batch_size: transitions per update
         """
         warmup = self.critic_warmup_steps  # set by __init__, which SB3's load runs too
+        teacher_warmup = getattr(self, "teacher_warmup_steps", 0)  # absent from models saved before it
         if not self.fast_train:
             if self._n_updates < warmup:
                 raise ValueError(
@@ -294,6 +327,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
             if self.use_sde:
                 self.actor.reset_noise()
             learn_actor = self._n_updates + gradient_step >= warmup
+            imitate = teacher is not None and self._n_updates + gradient_step < teacher_warmup
 
             teacher_loss = None
             if learn_actor:
@@ -311,7 +345,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
             ent_coef_loss = None
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 ent_coef = torch.exp(self.log_ent_coef.detach())
-                if learn_actor:  # in the warm-up the coefficient keeps its value
+                if learn_actor and not imitate:  # in the warm-ups the coefficient keeps its value
                     assert isinstance(self.target_entropy, float)
                     ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
                     ent_coef_losses.append(ent_coef_loss.item())
@@ -339,7 +373,12 @@ class GraphSAC(ExecutedActionMixin, SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            if learn_actor:
+            if learn_actor and imitate:
+                assert teacher_loss is not None, "the teacher's weight is > 0 in its warm-up (checked by __init__)"
+                self.actor.optimizer.zero_grad()
+                teacher_loss.backward()
+                self.actor.optimizer.step()
+            elif learn_actor:
                 bc_loss = self._bc_term(bc_kept) if self.bc_coef > 0 else None
                 extra = [term for term in (bc_loss, teacher_loss) if term is not None]
                 actor_losses.append(
@@ -362,7 +401,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", np.mean(ent_coefs))
-        if actor_losses:  # none in the warm-up
+        if actor_losses:  # none in the warm-ups
             self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if len(ent_coef_losses) > 0:
@@ -418,4 +457,4 @@ class GraphSAC(ExecutedActionMixin, SAC):
         return logged
 
 
-__all__ = ["GraphSAC", "checked_warmup_steps", "foreach_polyak_update", "frozen"]
+__all__ = ["GraphSAC", "checked_teacher_warmup", "checked_warmup_steps", "foreach_polyak_update", "frozen"]

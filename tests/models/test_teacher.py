@@ -85,3 +85,45 @@ def test_a_teacher_needs_graph_sacs_step(teacher_zip):
     model.fast_train = False
     with pytest.raises(ValueError, match="a teacher needs GraphSAC's own step"):
         model.learn(model.learning_starts + 5)
+
+
+def test_teacher_warmup_settings_are_checked():
+    with pytest.raises(ValueError, match="teacher_warmup_steps=10 needs a teacher"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher_warmup_steps=10)
+    with pytest.raises(ValueError, match="teacher_warmup_steps=100 must be below teacher_steps=100"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="t.zip", teacher_steps=100, teacher_warmup_steps=100)
+    with pytest.raises(ValueError, match="teacher_warmup_steps must be an integer >= 0"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="t.zip", teacher_warmup_steps=-1)
+
+
+def test_in_the_teacher_warmup_the_actor_imitates_and_the_entropy_coefficient_keeps_its_value(teacher_zip, tmp_path):
+    teacher_policy = load_policy(teacher_zip)
+    student = _her_model(
+        cls=GraphSAC,
+        policy=GraphSACPolicy,
+        policy_kwargs=TINY,
+        seed=1,
+        teacher=str(teacher_zip),
+        teacher_coef=1.0,
+        teacher_warmup_steps=10_000,
+    )
+    student.learn(student.learning_starts)  # fills the buffer, no update yet
+    obs = student.replay_buffer.sample(64, env=None).observations
+    before = _kl_to(teacher_policy, student, obs)
+    log_ent_coef = student.log_ent_coef.detach().clone()
+    critic = [p.detach().clone() for p in student.critic.parameters()]
+    student.learn(120, reset_num_timesteps=False)
+    assert 0 < student._n_updates < 10_000
+    assert torch.equal(student.log_ent_coef.detach(), log_ent_coef)
+    assert any(not torch.equal(p, q) for p, q in zip(student.critic.parameters(), critic))
+    logged = student.logger.name_to_value
+    assert "train/actor_loss" not in logged and "train/ent_coef_loss" not in logged and "train/teacher_kl" in logged
+    assert _kl_to(teacher_policy, student, obs) < before / 2
+    student.save(tmp_path / "student.zip")
+    loaded = GraphSAC.load(tmp_path / "student.zip", env=student.get_env())
+    assert loaded.teacher_warmup_steps == 10_000
+    # past the warm-up the actor follows SAC's loss too and the coefficient learns again
+    loaded.replay_buffer, loaded.teacher_warmup_steps = student.replay_buffer, loaded._n_updates
+    loaded.learn(20, reset_num_timesteps=False)
+    assert not torch.equal(loaded.log_ent_coef.detach(), log_ent_coef)
+    assert "train/actor_loss" in loaded.logger.name_to_value
