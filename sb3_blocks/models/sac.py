@@ -59,7 +59,10 @@ reaches itself.  The model saves the path; the teacher's policy is loaded when f
 actor learns the teacher term alone (SAC's actor loss, whose gradient comes from critics
 that have not yet seen the student's data, is left out) and the entropy coefficient keeps
 its value, while the critics learn as usual on the data of a policy close to the teacher.
-Logged: ``train/teacher_kl`` (the unweighted KL) and ``train/teacher_coef``.
+``teacher_divergence="reverse"`` takes the KL from the actor's Gaussian to the teacher's
+instead, which holds a student wider than the teacher to the teacher's means more firmly.
+Logged: ``train/teacher_kl`` (the unweighted KL, in the direction used) and
+``train/teacher_coef``.
 
 Usage::
 
@@ -194,12 +197,16 @@ class GraphSAC(ExecutedActionMixin, SAC):
     :param teacher_steps: updates over which that weight decays linearly to 0 (0: constant)
     :param teacher_warmup_steps: number of first updates in which the actor learns the
         teacher term alone (see the module docstring); 0 (the default): SAC's loss throughout
+    :param teacher_divergence: ``"forward"`` (the default), the KL from the teacher's Gaussian
+        to the actor's, or ``"reverse"``, from the actor's to the teacher's
+        (:class:`~sb3_blocks.models.teacher.TeacherTerm`)
     :param kwargs: keyword arguments of :class:`stable_baselines3.SAC`
     :raises ValueError: if ``critic_warmup_steps`` is negative or not an integer,
         ``warmup_actions`` is neither ``"random"`` nor ``"policy"``, ``bc_coef`` is negative
         or ``bc_batch_size`` is not a positive integer, or for a teacher's weight that is not
-        a number > 0 or a negative ``teacher_steps``, or a ``teacher_warmup_steps`` that is
-        negative, set without a teacher, or not below a ``teacher_steps`` > 0
+        a number > 0, a negative ``teacher_steps`` or an unknown ``teacher_divergence``, or a
+        ``teacher_warmup_steps`` that is negative, set without a teacher, or not below a
+        ``teacher_steps`` > 0
     :cvar fast_train: use the leaner :meth:`train` (``True``); set ``model.fast_train = False``
         to run SB3's ``SAC.train`` unchanged (it is saved with the model then)
     """
@@ -222,6 +229,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         teacher_coef: float = 1.0,
         teacher_steps: int = 0,
         teacher_warmup_steps: int = 0,
+        teacher_divergence: str = "forward",
         **kwargs: Any,
     ) -> None:
         if warmup_actions not in WARMUP_ACTIONS:
@@ -239,6 +247,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.teacher = None if teacher is None else str(teacher)
         self.teacher_coef = teacher_coef
         self.teacher_steps = teacher_steps
+        self.teacher_divergence = teacher_divergence
         self.teacher_term: Optional[TeacherTerm] = None
         self._teacher_term()  # checks the settings
         self.teacher_warmup_steps = checked_teacher_warmup(teacher_warmup_steps, self.teacher, teacher_steps)
@@ -257,8 +266,10 @@ class GraphSAC(ExecutedActionMixin, SAC):
             self.teacher_term = None
             return None
         term = getattr(self, "teacher_term", None)
-        if term is None or (term.path, term.coef, term.steps) != (str(teacher), self.teacher_coef, self.teacher_steps):
-            term = TeacherTerm(teacher, self.teacher_coef, self.teacher_steps)
+        divergence = getattr(self, "teacher_divergence", "forward")  # absent from models saved before it
+        settings = (str(teacher), self.teacher_coef, self.teacher_steps, divergence)
+        if term is None or (term.path, term.coef, term.steps, term.divergence) != settings:
+            term = TeacherTerm(*settings)
             self.teacher_term = term
         return term
 

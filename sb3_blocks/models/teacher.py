@@ -16,7 +16,12 @@ teacher where its own data goes and the RL loss takes over:
     \qquad \lambda_t = \lambda \max(0, 1 - t / T)
 
 with the Gaussians those of the actors before the ``tanh`` squashing, :math:`t` the model's
-update count and :math:`T` ``steps`` (0: :math:`\lambda` throughout).
+update count and :math:`T` ``steps`` (0: :math:`\lambda` throughout).  That *forward* KL
+lets a student wider than the teacher off lightly: its mean error is divided by the
+student's variance.  ``divergence="reverse"`` takes
+:math:`\mathrm{KL}(\mathcal N_S \| \mathcal N_T)` instead, whose mean error is divided by
+the teacher's variance and which penalises a student wider than the teacher (SAC's own
+policy step is a reverse KL, to the critics' Boltzmann policy).
 
 :class:`TeacherTerm` holds the teacher's path, weight and horizon and loads the teacher's
 policy (its networks only, frozen, in evaluation mode) when first needed; a model saves the
@@ -34,6 +39,8 @@ import torch
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from torch import Tensor
+
+DIVERGENCES = ("forward", "reverse")
 
 
 def gaussian_kl(mean_p: Tensor, log_std_p: Tensor, mean_q: Tensor, log_std_q: Tensor) -> Tensor:
@@ -75,15 +82,20 @@ class TeacherTerm:
     :param path: the teacher's model zip (a squashed-Gaussian policy: SAC, TQC)
     :param coef: the initial weight :math:`\\lambda` (> 0)
     :param steps: updates over which the weight decays linearly to 0 (0: constant)
-    :raises ValueError: for a weight that is not a finite number > 0 or a negative ``steps``
+    :param divergence: ``"forward"`` (the default), KL from the teacher to the student, or
+        ``"reverse"``, KL from the student to the teacher (see the module docstring)
+    :raises ValueError: for a weight that is not a finite number > 0, a negative ``steps`` or
+        another ``divergence``
     """
 
-    def __init__(self, path: Union[str, Path], coef: float, steps: int = 0) -> None:
+    def __init__(self, path: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward") -> None:
         if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not (math.isfinite(coef) and coef > 0):
             raise ValueError(f"teacher_coef must be a finite number > 0 with a teacher, got {coef!r}")
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"teacher_steps must be an integer >= 0 (0: a constant weight), got {steps!r}")
-        self.path, self.coef, self.steps = str(path), float(coef), int(steps)
+        if divergence not in DIVERGENCES:
+            raise ValueError(f"teacher_divergence must be one of {', '.join(DIVERGENCES)}, got {divergence!r}")
+        self.path, self.coef, self.steps, self.divergence = str(path), float(coef), int(steps), divergence
         self._policy: Optional[BasePolicy] = None
 
     def coef_at(self, n_updates: int) -> float:
@@ -105,8 +117,9 @@ class TeacherTerm:
         return self._policy
 
     def loss(self, observations: Any, mean: Tensor, log_std: Tensor, n_updates: int) -> Optional[Tensor]:
-        """:math:`\\lambda_t` times the mean KL from the teacher to the student's Gaussian
-        ``(mean, log_std)`` on ``observations``; None once the weight is 0.
+        """:math:`\\lambda_t` times the mean KL between the teacher's and the student's Gaussian
+        ``(mean, log_std)`` on ``observations`` (in the direction of ``divergence``); None once
+        the weight is 0.
 
         :raises ValueError: when the teacher's actions have another size than the student's
         """
@@ -120,10 +133,12 @@ class TeacherTerm:
                 f"teacher {self.path} gives actions of shape {tuple(mean_t.shape[1:])}, "
                 f"the student {tuple(mean.shape[1:])}"
             )
+        if self.divergence == "reverse":
+            return coef * gaussian_kl(mean, log_std, mean_t, log_std_t).mean()
         return coef * gaussian_kl(mean_t, log_std_t, mean, log_std).mean()
 
     def __repr__(self) -> str:
-        return f"TeacherTerm({self.path!r}, coef={self.coef}, steps={self.steps})"
+        return f"TeacherTerm({self.path!r}, coef={self.coef}, steps={self.steps}, divergence={self.divergence!r})"
 
 
-__all__ = ["TeacherTerm", "gaussian_kl", "load_policy"]
+__all__ = ["DIVERGENCES", "TeacherTerm", "gaussian_kl", "load_policy"]

@@ -188,7 +188,7 @@ def test_the_cli_trains_with_graph_sac():
     assert algorithms()["sac"] is GraphSAC
     # GraphSAC takes SAC's arguments, the warm-up, behaviour-cloning and teacher ones: the config checker sees them all.
     extra = {"critic_warmup_steps", "warmup_actions", "bc_coef", "bc_batch_size", "bc_q_filter"}
-    extra |= {"teacher", "teacher_coef", "teacher_steps", "teacher_warmup_steps"}
+    extra |= {"teacher", "teacher_coef", "teacher_steps", "teacher_warmup_steps", "teacher_divergence"}
     assert set(valid_keys(GraphSAC)) == set(valid_keys(SAC)) | extra
     assert "learning_starts" in valid_keys(GraphSAC)
 

@@ -106,6 +106,7 @@ def test_in_the_teacher_warmup_the_actor_imitates_and_the_entropy_coefficient_ke
         teacher=str(teacher_zip),
         teacher_coef=1.0,
         teacher_warmup_steps=10_000,
+        teacher_divergence="reverse",
     )
     student.learn(student.learning_starts)  # fills the buffer, no update yet
     obs = student.replay_buffer.sample(64, env=None).observations
@@ -121,9 +122,25 @@ def test_in_the_teacher_warmup_the_actor_imitates_and_the_entropy_coefficient_ke
     assert _kl_to(teacher_policy, student, obs) < before / 2
     student.save(tmp_path / "student.zip")
     loaded = GraphSAC.load(tmp_path / "student.zip", env=student.get_env())
-    assert loaded.teacher_warmup_steps == 10_000
+    assert (loaded.teacher_warmup_steps, loaded.teacher_divergence) == (10_000, "reverse")
     # past the warm-up the actor follows SAC's loss too and the coefficient learns again
     loaded.replay_buffer, loaded.teacher_warmup_steps = student.replay_buffer, loaded._n_updates
     loaded.learn(20, reset_num_timesteps=False)
     assert not torch.equal(loaded.log_ent_coef.detach(), log_ent_coef)
     assert "train/actor_loss" in loaded.logger.name_to_value
+
+
+def test_the_reverse_divergence_is_the_kl_from_the_student_and_is_checked(teacher_zip):
+    policy = load_policy(teacher_zip)
+    obs = {k: torch.as_tensor(v) for k, v in policy.observation_space.sample().items()}
+    obs = {k: v.unsqueeze(0).float() for k, v in obs.items()}
+    with torch.no_grad():
+        mean_t, log_std_t, _ = policy.actor.get_action_dist_params(obs)
+    mean, log_std = mean_t + 0.5, log_std_t - 1.0  # a student narrower than the teacher, off its mean
+    forward = TeacherTerm(str(teacher_zip), 2.0).loss(obs, mean, log_std, 0)
+    reverse = TeacherTerm(str(teacher_zip), 2.0, divergence="reverse").loss(obs, mean, log_std, 0)
+    torch.testing.assert_close(forward, 2.0 * gaussian_kl(mean_t, log_std_t, mean, log_std).mean())
+    torch.testing.assert_close(reverse, 2.0 * gaussian_kl(mean, log_std, mean_t, log_std_t).mean())
+    assert not torch.allclose(forward, reverse)
+    with pytest.raises(ValueError, match="teacher_divergence must be one of forward, reverse, got 'js'"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="t.zip", teacher_divergence="js")
