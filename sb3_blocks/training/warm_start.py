@@ -100,7 +100,9 @@ def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> Dict[str, in
     and start with fresh optimizer moments, so a model trained without residual rounds goes
     on, with the same function, in a run that has them.  Its MLP heads may be wider (a
     larger ``net_arch``): the weights are widened so that it computes the same function
-    (:mod:`~sb3_blocks.models.widening`), the Adam moments with them.
+    (:mod:`~sb3_blocks.models.widening`), the Adam moments with them.  A target with a fixed
+    entropy coefficient (``ent_coef`` a number) keeps it: the source's automatic coefficient
+    and its optimizer are not copied.
 
     :param source: the model whose state is copied
     :param target: the model that receives it
@@ -111,7 +113,10 @@ def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> Dict[str, in
     """
     widened: Dict[str, int] = {}
     state_dicts, variables = source._get_torch_save_params()
+    fixed_alpha = getattr(target, "log_ent_coef", None) is None
     for name in state_dicts:
+        if fixed_alpha and name == "ent_coef_optimizer":
+            continue
         src: Any = source
         dst: Any = target
         for part in name.split("."):
@@ -124,6 +129,8 @@ def transfer_state(source: BaseAlgorithm, target: BaseAlgorithm) -> Dict[str, in
         else:
             dst.load_state_dict(src.state_dict())
     for name in variables:
+        if fixed_alpha and name == "log_ent_coef":
+            continue
         getattr(target, name).data.copy_(getattr(source, name).data)
     for name in ("num_timesteps", "_n_updates", "_episode_num"):
         setattr(target, name, getattr(source, name))
@@ -233,6 +240,11 @@ def start_from(model: BaseAlgorithm, path: Path, algo_class: Type[BaseAlgorithm]
             f"trained agent {path} is a {source_class.__name__} model: this {algo_class.__name__} run takes its "
             "actor, the actor's optimizer state and the entropy coefficient; its critics start fresh "
             f"(critic_warmup_steps: {getattr(model, 'critic_warmup_steps', 0)})"
+        )
+    if getattr(source, "log_ent_coef", None) is not None and getattr(model, "log_ent_coef", None) is None:
+        lines.append(
+            f"trained agent {path} learned its entropy coefficient: this run keeps its fixed ent_coef "
+            f"{getattr(model, 'ent_coef', None)} instead"
         )
     if widened:
         lines.append(

@@ -139,3 +139,14 @@ def test_a_narrower_or_otherwise_different_run_is_a_one_line_error(tmp_path):
     wider_gnn = dict(WIDE, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], embed_dim=32))
     with pytest.raises(ValueError, match="cannot widen actor.features_extractor.gnn"):
         transfer_state(source, _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=wider_gnn))
+
+
+def test_a_run_with_a_fixed_ent_coef_starts_from_a_model_that_learned_it(tmp_path):
+    source = _her_model(cls=GraphSAC, policy=GraphSACPolicy, ent_coef="auto_0.5")
+    source.save(tmp_path / "auto.zip")
+    target = _her_model(cls=GraphSAC, policy=GraphSACPolicy, ent_coef=0.03, seed=3)
+    taken = start_from(target, tmp_path / "auto.zip", GraphSAC, "cpu")
+    assert taken is not None and "keeps its fixed ent_coef 0.03" in taken
+    assert target.log_ent_coef is None and float(target.ent_coef_tensor) == pytest.approx(0.03)
+    for name, value in source.policy.state_dict().items():
+        assert torch.equal(target.policy.state_dict()[name], value), name
