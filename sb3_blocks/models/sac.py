@@ -61,8 +61,11 @@ that have not yet seen the student's data, is left out) and the entropy coeffici
 its value, while the critics learn as usual on the data of a policy close to the teacher.
 ``teacher_divergence="reverse"`` takes the KL from the actor's Gaussian to the teacher's
 instead, which holds a student wider than the teacher to the teacher's means more firmly.
-Logged: ``train/teacher_kl`` (the unweighted KL, in the direction used) and
-``train/teacher_coef``.
+``teacher="script"`` makes the pick-and-place script the teacher
+(:class:`~sb3_blocks.models.teacher.ScriptTeacherTerm`): the term is then the squared
+distance of the actor's deterministic action to the script's on the batch's states.
+Logged: ``train/teacher_kl`` (the unweighted KL, in the direction used; with the script
+``train/teacher_mse``, the unweighted squared distance) and ``train/teacher_coef``.
 
 Usage::
 
@@ -79,7 +82,7 @@ not modified.  Models saved by ``GraphSAC`` load with ``SAC.load`` and the other
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Any, ClassVar, Dict, Iterator, List, Optional, Sequence, Tuple, Type
+from typing import Any, ClassVar, Dict, Iterator, List, Optional, Sequence, Tuple, Type, Union
 
 import numpy as np
 import torch
@@ -93,7 +96,7 @@ from torch import Tensor
 from sb3_blocks.models.demos import DemoIndex, q_filtered_bc_loss
 from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.policies import GraphSACPolicy
-from sb3_blocks.models.teacher import TeacherTerm
+from sb3_blocks.models.teacher import ScriptTeacherTerm, TeacherTerm, teacher_term
 
 
 def checked_warmup_steps(value: Any) -> int:
@@ -192,7 +195,8 @@ class GraphSAC(ExecutedActionMixin, SAC):
     :param bc_q_filter: clone a demonstrated action only where the critics rate it above the
         actor's own (True, the default); False clones every one
     :param teacher: a trained model's zip whose policy the actor is pulled toward (see the
-        module docstring); None (the default): no teacher
+        module docstring), or ``"script"`` for the pick-and-place script; None (the default):
+        no teacher
     :param teacher_coef: the teacher term's initial weight (> 0 with a teacher)
     :param teacher_steps: updates over which that weight decays linearly to 0 (0: constant)
     :param teacher_warmup_steps: number of first updates in which the actor learns the
@@ -248,7 +252,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.teacher_coef = teacher_coef
         self.teacher_steps = teacher_steps
         self.teacher_divergence = teacher_divergence
-        self.teacher_term: Optional[TeacherTerm] = None
+        self.teacher_term: Optional[Union[TeacherTerm, ScriptTeacherTerm]] = None
         self._teacher_term()  # checks the settings
         self.teacher_warmup_steps = checked_teacher_warmup(teacher_warmup_steps, self.teacher, teacher_steps)
         super().__init__(*args, **kwargs)
@@ -258,7 +262,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         teacher (the model keeps its path)."""
         return [*super()._excluded_save_params(), "demo_index", "teacher_term"]
 
-    def _teacher_term(self) -> Optional[TeacherTerm]:
+    def _teacher_term(self) -> Optional[Union[TeacherTerm, ScriptTeacherTerm]]:
         """The teacher term of the current settings (built again when they changed, e.g. after
         ``load``, which restores the settings but not the loaded teacher); None without one."""
         teacher = getattr(self, "teacher", None)
@@ -269,7 +273,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         divergence = getattr(self, "teacher_divergence", "forward")  # absent from models saved before it
         settings = (str(teacher), self.teacher_coef, self.teacher_steps, divergence)
         if term is None or (term.path, term.coef, term.steps, term.divergence) != settings:
-            term = TeacherTerm(*settings)
+            term = teacher_term(*settings)
             self.teacher_term = term
         return term
 
@@ -420,7 +424,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         if teacher is not None:
             self.logger.record("train/teacher_coef", teacher.coef_at(self._n_updates))
             if teacher_kls:
-                self.logger.record("train/teacher_kl", np.mean(teacher_kls))
+                self.logger.record(f"train/{teacher.log_name}", np.mean(teacher_kls))
         if self.bc_coef > 0:
             self.logger.record("train/bc_demos", self.demo_index.count)
             if bc_losses:

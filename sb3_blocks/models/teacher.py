@@ -27,20 +27,40 @@ policy step is a reverse KL, to the critics' Boltzmann policy).
 policy (its networks only, frozen, in evaluation mode) when first needed; a model saves the
 path, not the teacher.  :class:`~sb3_blocks.models.GraphSAC` takes it as ``teacher``,
 ``teacher_coef`` and ``teacher_steps``.
+
+**The pick-and-place script as a teacher** (``teacher="script"``,
+:class:`ScriptTeacherTerm`): the script of :mod:`sb3_blocks.envs.scripted` keeps no memory
+between steps, so it can label any stored state, HER's relabelled goals included, with the
+action it would take there.  The term is then the squared distance of the actor's
+deterministic action to the script's (noiseless, clipped to :math:`[-1, 1]`), as
+behaviour cloning on the student's own states (DAgger, Ross et al. 2011):
+
+.. math::
+
+    L_{\text{script}} = \lambda_t \, \frac{1}{B} \sum_b
+        \big\| \tanh \mu_S(s_b) - a_{\text{script}}(s_b) \big\|^2
+
+It reads the Dictstate layout the script reads (``observation``, ``desired_goal``,
+``block_mask``); the labels are computed on the CPU, one state at a time (~30 us each here).
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Dict, Optional, Union
 
+import numpy as np
 import torch
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from torch import Tensor
 
+from sb3_blocks.envs.scripted import PickAndPlaceScript
+
 DIVERGENCES = ("forward", "reverse")
+#: The ``teacher`` value that selects the pick-and-place script instead of a model zip.
+SCRIPT_TEACHER = "script"
 
 
 def gaussian_kl(mean_p: Tensor, log_std_p: Tensor, mean_q: Tensor, log_std_q: Tensor) -> Tensor:
@@ -76,6 +96,17 @@ def load_policy(path: Union[str, Path], device: Union[str, torch.device] = "cpu"
     return policy
 
 
+def _check_weight(coef: Any, steps: Any) -> None:
+    if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not (math.isfinite(coef) and coef > 0):
+        raise ValueError(f"teacher_coef must be a finite number > 0 with a teacher, got {coef!r}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"teacher_steps must be an integer >= 0 (0: a constant weight), got {steps!r}")
+
+
+def _coef_at(coef: float, steps: int, n_updates: int) -> float:
+    return coef if steps == 0 else coef * max(0.0, 1.0 - n_updates / steps)
+
+
 class TeacherTerm:
     """The kickstarting term of the module's docstring for one teacher.
 
@@ -88,11 +119,11 @@ class TeacherTerm:
         another ``divergence``
     """
 
+    #: what :meth:`loss` divided by the weight is, as GraphSAC logs it (``train/teacher_kl``)
+    log_name = "teacher_kl"
+
     def __init__(self, path: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward") -> None:
-        if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not (math.isfinite(coef) and coef > 0):
-            raise ValueError(f"teacher_coef must be a finite number > 0 with a teacher, got {coef!r}")
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-            raise ValueError(f"teacher_steps must be an integer >= 0 (0: a constant weight), got {steps!r}")
+        _check_weight(coef, steps)
         if divergence not in DIVERGENCES:
             raise ValueError(f"teacher_divergence must be one of {', '.join(DIVERGENCES)}, got {divergence!r}")
         self.path, self.coef, self.steps, self.divergence = str(path), float(coef), int(steps), divergence
@@ -100,9 +131,7 @@ class TeacherTerm:
 
     def coef_at(self, n_updates: int) -> float:
         """The weight after ``n_updates`` updates."""
-        if self.steps == 0:
-            return self.coef
-        return self.coef * max(0.0, 1.0 - n_updates / self.steps)
+        return _coef_at(self.coef, self.steps, n_updates)
 
     def policy(self, device: Union[str, torch.device]) -> BasePolicy:
         """The teacher's policy, loaded on first use.
@@ -141,4 +170,86 @@ class TeacherTerm:
         return f"TeacherTerm({self.path!r}, coef={self.coef}, steps={self.steps}, divergence={self.divergence!r})"
 
 
-__all__ = ["DIVERGENCES", "TeacherTerm", "gaussian_kl", "load_policy"]
+def script_actions(script: Any, observations: Dict[str, Tensor]) -> Tensor:
+    """The noiseless actions ``(B, 4)`` of ``script`` (a
+    :class:`~sb3_blocks.envs.scripted.PickAndPlaceScript`) on a batch of Dict observations
+    ``{key: (B, ...)}``, clipped to ``[-1, 1]``, on the observations' device."""
+    arrays = {key: value.detach().cpu().numpy() for key, value in observations.items()}
+    first = next(iter(observations.values()))
+    actions = np.empty((first.shape[0], 4), dtype=np.float32)
+    for b in range(first.shape[0]):
+        motion, fingers = script.plan({key: array[b] for key, array in arrays.items()})
+        actions[b, :3], actions[b, 3] = motion, fingers
+    return torch.as_tensor(np.clip(actions, -1.0, 1.0), device=first.device)
+
+
+class ScriptTeacherTerm:
+    """The script's term of the module's docstring (``teacher="script"``).
+
+    :param coef: the initial weight :math:`\\lambda` (> 0)
+    :param steps: updates over which the weight decays linearly to 0 (0: constant)
+    :param divergence: only ``"forward"`` (the default, which the model teacher's term reads):
+        the script has no Gaussian to take a divergence to
+    :raises ValueError: for a weight that is not a finite number > 0, a negative ``steps`` or
+        another ``divergence``
+    """
+
+    path = SCRIPT_TEACHER
+    #: what :meth:`loss` divided by the weight is, as GraphSAC logs it (``train/teacher_mse``)
+    log_name = "teacher_mse"
+
+    def __init__(self, coef: float, steps: int = 0, divergence: str = "forward") -> None:
+        _check_weight(coef, steps)
+        if divergence != "forward":
+            raise ValueError(
+                f"teacher_divergence={divergence!r} needs a model teacher: the script's term is a squared "
+                "distance of actions; leave teacher_divergence at 'forward'"
+            )
+        self.coef, self.steps, self.divergence = float(coef), int(steps), divergence
+        self.script = PickAndPlaceScript()
+
+    def coef_at(self, n_updates: int) -> float:
+        """The weight after ``n_updates`` updates."""
+        return _coef_at(self.coef, self.steps, n_updates)
+
+    def loss(self, observations: Any, mean: Tensor, log_std: Tensor, n_updates: int) -> Optional[Tensor]:
+        """:math:`\\lambda_t` times the mean squared distance of ``tanh(mean)`` (the actor's
+        deterministic actions ``(B, 4)``) to the script's on ``observations``; None once the
+        weight is 0 (``log_std`` is not used: the script has no spread).
+
+        :raises ValueError: when the student's actions are not the script's 4 (motion, fingers)
+        """
+        coef = self.coef_at(n_updates)
+        if coef <= 0:
+            return None
+        if mean.shape[-1] != 4:
+            raise ValueError(
+                f"the script teaches 4-dimensional Fetch actions, the student's are {tuple(mean.shape[1:])}"
+            )
+        target = script_actions(self.script, observations)
+        return coef * (torch.tanh(mean) - target).pow(2).sum(dim=-1).mean()
+
+    def __repr__(self) -> str:
+        return f"ScriptTeacherTerm(coef={self.coef}, steps={self.steps})"
+
+
+def teacher_term(
+    teacher: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward"
+) -> Union[TeacherTerm, ScriptTeacherTerm]:
+    """The term for GraphSAC's ``teacher``: :class:`ScriptTeacherTerm` for ``"script"``,
+    else :class:`TeacherTerm` of that model zip (arguments as theirs)."""
+    if str(teacher) == SCRIPT_TEACHER:
+        return ScriptTeacherTerm(coef, steps, divergence)
+    return TeacherTerm(teacher, coef, steps, divergence)
+
+
+__all__ = [
+    "DIVERGENCES",
+    "SCRIPT_TEACHER",
+    "ScriptTeacherTerm",
+    "TeacherTerm",
+    "gaussian_kl",
+    "load_policy",
+    "script_actions",
+    "teacher_term",
+]

@@ -1,16 +1,20 @@
-"""A trained policy as a teacher of GraphSAC's actor (sb3_blocks.models.teacher, kickstarting)."""
+"""A trained policy, or the pick-and-place script, as a teacher of GraphSAC's actor
+(sb3_blocks.models.teacher, kickstarting)."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
+from sb3_blocks.envs import FetchBlockConstructionEnv
+from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.algorithms import load_networks
-from sb3_blocks.models.teacher import TeacherTerm, gaussian_kl, load_policy
-from tests.models.helpers import TINY, _her_model
+from sb3_blocks.models.teacher import ScriptTeacherTerm, TeacherTerm, gaussian_kl, load_policy, script_actions
+from tests.models.helpers import TINY, _her_model, _observations
 
 torch.set_num_threads(1)
 
@@ -144,3 +148,63 @@ def test_the_reverse_divergence_is_the_kl_from_the_student_and_is_checked(teache
     assert not torch.allclose(forward, reverse)
     with pytest.raises(ValueError, match="teacher_divergence must be one of forward, reverse, got 'js'"):
         _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="t.zip", teacher_divergence="js")
+
+
+def test_the_script_term_is_the_squared_distance_to_the_scripts_noiseless_clipped_action():
+    env = FetchBlockConstructionEnv(n_blocks=2)
+    obs = _observations(env, n=6)
+    script = PickAndPlaceScript()
+    expected = np.stack(
+        [script({key: value[b].numpy() for key, value in obs.items()}) for b in range(6)]
+    )  # the script's own call, one state at a time (noise 0)
+    labels = script_actions(script, obs)
+    assert labels.shape == (6, 4) and labels.dtype == torch.float32
+    np.testing.assert_allclose(labels.numpy(), expected, atol=1e-6)
+    assert labels.abs().max() <= 1.0 and (labels[:, 3].abs() == 1.0).all()  # the fingers open or close
+    mean = torch.randn(6, 4)
+    term = ScriptTeacherTerm(3.0, steps=100)
+    torch.testing.assert_close(
+        term.loss(obs, mean, torch.zeros(6, 4), 0), 3.0 * (mean.tanh() - labels).pow(2).sum(1).mean()
+    )
+    torch.testing.assert_close(
+        term.loss(obs, mean, torch.zeros(6, 4), 50), 1.5 * (mean.tanh() - labels).pow(2).sum(1).mean()
+    )
+    assert term.loss(obs, mean, torch.zeros(6, 4), 100) is None
+    with pytest.raises(ValueError, match="the script teaches 4-dimensional Fetch actions, the student's are \\(3,\\)"):
+        term.loss(obs, torch.zeros(6, 3), torch.zeros(6, 3), 0)
+    with pytest.raises(ValueError, match="teacher_divergence='reverse' needs a model teacher"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="script", teacher_divergence="reverse")
+    with pytest.raises(ValueError, match="teacher_coef must be a finite number > 0 with a teacher, got -1"):
+        ScriptTeacherTerm(-1)
+
+
+def _script_error(student, obs) -> float:
+    with torch.no_grad():
+        actions = student.actor(obs, deterministic=True)
+    return float((actions - script_actions(PickAndPlaceScript(), obs)).pow(2).sum(1).mean())
+
+
+def test_the_script_as_teacher_pulls_the_actor_to_its_actions_and_survives_save_and_load(tmp_path):
+    student = _her_model(
+        cls=GraphSAC,
+        policy=GraphSACPolicy,
+        policy_kwargs=TINY,
+        seed=1,
+        learning_rate=3e-3,
+        teacher="script",
+        teacher_coef=1.0,
+        teacher_warmup_steps=10_000,
+    )
+    student.learn(student.learning_starts)  # fills the buffer, no update yet
+    obs = student.replay_buffer.sample(64, env=None).observations
+    before = _script_error(student, obs)
+    student.learn(150, reset_num_timesteps=False)
+    assert _script_error(student, obs) < before / 2, (before, _script_error(student, obs))
+    logged = student.logger.name_to_value
+    assert "train/teacher_mse" in logged and "train/teacher_kl" not in logged and "train/actor_loss" not in logged
+    student.save(tmp_path / "student.zip")
+    loaded = GraphSAC.load(tmp_path / "student.zip", env=student.get_env())
+    assert (loaded.teacher, loaded.teacher_coef, loaded.teacher_warmup_steps) == ("script", 1.0, 10_000)
+    loaded.replay_buffer = student.replay_buffer  # the buffer is not in the zip
+    loaded.learn(20, reset_num_timesteps=False)
+    assert isinstance(loaded.teacher_term, ScriptTeacherTerm)
