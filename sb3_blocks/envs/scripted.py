@@ -3,7 +3,9 @@
 :class:`PickAndPlaceScript` builds what a ``FetchBlockConstruction`` goal asks for, one block at
 a time, from whatever state it is handed: the blocks left to place go lowest goal first; for
 each it rises to a travel height, moves over the block with the fingers open, descends, closes,
-lifts, moves over the goal, descends and lets go.  It keeps no memory between steps (every
+lifts, moves over the goal, descends and lets go.  A block that lies in the way of a table goal
+still to be filled (within :data:`CROWDING` of it) is first carried :data:`PARK` away from it and
+put down.  It keeps no memory between steps (every
 decision is read off the observation), so it can take over an episode at any step, e.g. from
 the state where a learning policy stalls (:class:`sb3_blocks.envs.wrappers.ScriptedTakeover`).
 
@@ -49,6 +51,11 @@ OVER = 0.012
 TABLE_HEIGHT = 0.4247
 #: Height above the tallest block (or a goal) at which to travel (metres).
 CLEARANCE = 0.06
+#: A block still to be placed that lies within this distance (x, y) of another block's table
+#: goal is in the way: it is moved away first (metres; the env's crowded starts use 7 cm).
+CROWDING = 0.08
+#: How far from that goal (x, y) it is put down, on the line from the goal through the block.
+PARK = 0.12
 
 
 class PickAndPlaceScript:
@@ -102,21 +109,27 @@ class PickAndPlaceScript:
         between = np.linalg.norm(relative, axis=1) < IN_HAND
         held = between & (width < HOLD_WIDTH)
         tallest = float(blocks[:, 2].max()) if n else 0.0
+        table_goals = [i for i in range(n) if not placed[i] and goals[i, 2] < self.table_height + 0.25 * BLOCK_SIZE]
         if held.any():
             i = int(np.flatnonzero(held)[0])
             others = np.delete(blocks[:, 2], i)
             tallest = float(others.max()) if len(others) else self.table_height
-            if placed[i]:
-                if not self._supported(i, goals, placed):
-                    return self._towards(grip, goals[i] - relative[i]), -1.0  # hold it in the air
+            supported = self._supported(i, goals, placed)
+            if placed[i] and supported:
                 return np.zeros(3), 1.0  # let go
+            park = self._park(i, blocks, goals, table_goals)
+            if park is not None:
+                return self._carry(grip, blocks[i], park, relative[i], tallest), -1.0  # out of the way
+            if placed[i]:
+                return self._towards(grip, goals[i] - relative[i]), -1.0  # hold it in the air
             if not self._placeable(i, goals, placed):
                 return np.zeros(3), 1.0  # the wrong block: drop it
             return self._carry(grip, blocks[i], goals[i], relative[i], tallest), -1.0
         todo = [i for i in np.argsort(goals[:, 2], kind="stable") if not placed[i]]
         if not todo:
             return np.array([0.0, 0.0, 0.5]), 1.0  # done: up and away
-        i = int(next((j for j in todo if self._placeable(j, goals, placed)), todo[0]))
+        in_way = [j for j in todo if self._crowds(j, blocks, goals, table_goals) is not None]
+        i = int(in_way[0] if in_way else next((j for j in todo if self._placeable(j, goals, placed)), todo[0]))
         block = blocks[i]
         if np.linalg.norm(grip - block) < 2 * AT:
             return np.zeros(3), -1.0  # at the block: close
@@ -147,6 +160,28 @@ class PickAndPlaceScript:
         if np.linalg.norm(block[:2] - goal[:2]) > OVER:
             return self._travel(grip, np.r_[goal[:2] + offset[:2], goal[2] + 0.5 * CLEARANCE], height)
         return self._towards(block, goal)
+
+    @staticmethod
+    def _crowds(j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: list, radius: float = CROWDING):
+        """The table goal (an index among ``table_goals``, other than block ``j``'s own) that
+        block ``j`` lies within ``radius`` (x, y) of, the nearest; None if none."""
+        near = [(float(np.linalg.norm(blocks[j, :2] - goals[i, :2])), i) for i in table_goals if i != j]
+        near = [(d, i) for d, i in near if d < radius]
+        return min(near)[1] if near else None
+
+    def _park(self, j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: list) -> Optional[np.ndarray]:
+        """Where held block ``j`` is to be put down out of the way of a table goal: on the
+        table, :data:`PARK` from that goal on the line from it through the block; None when
+        ``j`` is not in the way (nearer than ``PARK - OVER``) nor on its way down there (lifted
+        and nearer than ``PARK + OVER``)."""
+        lifted = blocks[j, 2] > self.table_height + 0.01
+        g = self._crowds(j, blocks, goals, table_goals, PARK + OVER if lifted else PARK - OVER)
+        if g is None:
+            return None
+        away = blocks[j, :2] - goals[g, :2]
+        length = float(np.linalg.norm(away))
+        direction = away / length if length > 1e-3 else np.array([0.0, 1.0])
+        return np.r_[goals[g, :2] + PARK * direction, self.table_height]
 
     def _supported(self, i: int, goals: np.ndarray, placed: np.ndarray) -> bool:
         """Whether goal ``i`` rests on the table or on a placed block's goal."""

@@ -38,6 +38,37 @@ def test_the_script_builds_towers_from_any_start(n_blocks, kwargs, at_least):
     assert np.mean(successes) >= at_least, f"scripted success {np.mean(successes):.2f} < {at_least}"
 
 
+def test_a_block_in_the_way_of_the_base_is_moved_away_first():
+    """Crowded starts (a block within 7 cm of the tower's base goal): the script lifts that
+    block first, puts it down out of the way (``PARK`` from the goal), then builds the tower
+    (the script without this rule put the base on the crowding block: 0.74 of such starts)."""
+    from sb3_blocks.envs.scripted import CROWDING, PARK
+
+    env = gym.make(env_id(3, reward_type="Incremental", stack_only=True), p_start_crowded=1.0)
+    script = PickAndPlaceScript(table_height=env.unwrapped.height_offset)
+    rest = env.unwrapped.height_offset
+    solved = 0
+    for seed in range(10):
+        obs, _ = env.reset(seed=seed)
+        base = obs["desired_goal"][:2]
+        blocks = obs["achieved_goal"][:9].reshape(3, 3)
+        crowding = {j for j in (1, 2) if np.linalg.norm(blocks[j, :2] - base) < CROWDING}
+        assert crowding, f"seed {seed}: p_start_crowded=1 must put block 1 or 2 near the base goal"
+        first, parked, done = None, False, False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(script(obs))
+            done = terminated or truncated
+            blocks = obs["achieved_goal"][:9].reshape(3, 3)
+            lifted = np.flatnonzero(blocks[:, 2] > rest + 0.025)
+            if first is None and lifted.size:
+                first = int(lifted[0])
+            if first in crowding and blocks[first, 2] < rest + 0.005:
+                parked = parked or np.linalg.norm(blocks[first, :2] - base) > PARK - 0.03
+        assert first in crowding and parked, f"seed {seed}: first lifted block {first}, crowding {crowding}"
+        solved += bool(info["is_success"])
+    assert solved >= 6, f"scripted success on crowded starts {solved}/10"
+
+
 def test_a_goal_in_the_air_is_held_there():
     """Stack False, one block: half the goals are in the air; the script must hold the block
     there to the end (letting go would drop it)."""
