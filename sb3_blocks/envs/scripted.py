@@ -3,9 +3,9 @@
 :class:`PickAndPlaceScript` builds what a ``FetchBlockConstruction`` goal asks for, one block at
 a time, from whatever state it is handed: the blocks left to place go lowest goal first; for
 each it rises to a travel height, moves over the block with the fingers open, descends, closes,
-lifts, moves over the goal, descends and lets go.  A block that lies in the way of a table goal
-still to be filled (within :data:`CROWDING` of it) is first carried :data:`PARK` away from it and
-put down.  It keeps no memory between steps (every
+lifts, moves over the goal, descends and lets go.  A block that lies in the way of the base of a
+tower still to be built (a table goal with a goal above it, within :data:`CROWDING` of it) is
+first carried :data:`PARK` away from it and put down.  It keeps no memory between steps (every
 decision is read off the observation), so it can take over an episode at any step, e.g. from
 the state where a learning policy stalls (:class:`sb3_blocks.envs.wrappers.ScriptedTakeover`).
 
@@ -52,7 +52,8 @@ TABLE_HEIGHT = 0.4247
 #: Height above the tallest block (or a goal) at which to travel (metres).
 CLEARANCE = 0.06
 #: A block still to be placed that lies within this distance (x, y) of another block's table
-#: goal is in the way: it is moved away first (metres; the env's crowded starts use 7 cm).
+#: goal with a goal above it (a tower's base) is in the way: it is moved away first (metres;
+#: the env's crowded starts use 7 cm).
 CROWDING = 0.08
 #: How far from that goal (x, y) it is put down, on the line from the goal through the block.
 PARK = 0.12
@@ -109,7 +110,16 @@ class PickAndPlaceScript:
         between = np.linalg.norm(relative, axis=1) < IN_HAND
         held = between & (width < HOLD_WIDTH)
         tallest = float(blocks[:, 2].max()) if n else 0.0
-        table_goals = [i for i in range(n) if not placed[i] and goals[i, 2] < self.table_height + 0.25 * BLOCK_SIZE]
+        table_goals = [  # the bases still to be filled: table goals with a goal above them
+            i
+            for i in range(n)
+            if not placed[i]
+            and goals[i, 2] < self.table_height + 0.25 * BLOCK_SIZE
+            and np.any(
+                (goals[:, 2] > goals[i, 2] + 0.5 * BLOCK_SIZE)
+                & (np.linalg.norm(goals[:, :2] - goals[i, :2], axis=1) < 0.5 * BLOCK_SIZE)
+            )
+        ]
         if held.any():
             i = int(np.flatnonzero(held)[0])
             others = np.delete(blocks[:, 2], i)
