@@ -26,7 +26,7 @@ Usage::
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -172,14 +172,16 @@ class PickAndPlaceScript:
         return self._towards(block, goal)
 
     @staticmethod
-    def _crowds(j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: list, radius: float = CROWDING):
+    def _crowds(
+        j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: List[int], radius: float = CROWDING
+    ) -> Optional[int]:
         """The table goal (an index among ``table_goals``, other than block ``j``'s own) that
         block ``j`` lies within ``radius`` (x, y) of, the nearest; None if none."""
         near = [(float(np.linalg.norm(blocks[j, :2] - goals[i, :2])), i) for i in table_goals if i != j]
         near = [(d, i) for d, i in near if d < radius]
         return min(near)[1] if near else None
 
-    def _park(self, j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: list) -> Optional[np.ndarray]:
+    def _park(self, j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: List[int]) -> Optional[np.ndarray]:
         """Where held block ``j`` is to be put down out of the way of a table goal: on the
         table, :data:`PARK` from that goal on the line from it through the block; None when
         ``j`` is not in the way (nearer than ``PARK - OVER``) nor on its way down there (lifted
