@@ -62,10 +62,10 @@ its value, while the critics learn as usual on the data of a policy close to the
 ``teacher_divergence="reverse"`` takes the KL from the actor's Gaussian to the teacher's
 instead, which holds a student wider than the teacher to the teacher's means more firmly.
 ``teacher="script"`` makes the pick-and-place script the teacher
-(:class:`~sb3_blocks.models.teacher.ScriptTeacherTerm`): the term is then the squared
-distance of the actor's deterministic action to the script's on the batch's states.
-Logged: ``train/teacher_kl`` (the unweighted KL, in the direction used; with the script
-``train/teacher_mse``, the unweighted squared distance) and ``train/teacher_coef``.
+(:class:`~sb3_blocks.models.teacher.ScriptTeacherTerm`): a narrow Gaussian around the
+script's action on each of the batch's states.
+Logged: ``train/teacher_kl`` (the unweighted KL, in the direction used) and
+``train/teacher_coef``.
 
 Usage::
 

@@ -31,24 +31,32 @@ path, not the teacher.  :class:`~sb3_blocks.models.GraphSAC` takes it as ``teach
 **The pick-and-place script as a teacher** (``teacher="script"``,
 :class:`ScriptTeacherTerm`): the script of :mod:`sb3_blocks.envs.scripted` keeps no memory
 between steps, so it can label any stored state, HER's relabelled goals included, with the
-action it would take there.  The term is then the squared distance of the actor's
-deterministic action to the script's (noiseless, clipped to :math:`[-1, 1]`), as
-behaviour cloning on the student's own states (DAgger, Ross et al. 2011):
+action it would take there (noiseless, clipped to :math:`[-1, 1]`): imitation on the student's
+own states (DAgger, Ross et al. 2011).  The script is taken as a teacher whose Gaussian, before
+the squashing, is centred on that action and has a fixed spread :math:`\sigma`
+(:data:`SCRIPT_STD`), so the term is the same forward KL, and it trains the student's spread as
+well as its mean (a fresh student's spread, ~1, would otherwise stay: its rollouts would be
+noise):
 
 .. math::
 
+    \mu_{\text{script}}(s) = \operatorname{artanh} \operatorname{clip}\big(a_{\text{script}}(s),
+        -c, c\big), \qquad
     L_{\text{script}} = \lambda_t \, \frac{1}{B} \sum_b
-        \big\| \tanh \mu_S(s_b) - a_{\text{script}}(s_b) \big\|^2
+        \mathrm{KL}\big(\mathcal N(\mu_{\text{script}}(s_b), \sigma) \,\|\,
+        \mathcal N(\mu_S(s_b), \sigma_S(s_b))\big)
 
-It reads the Dictstate layout the script reads (``observation``, ``desired_goal``,
-``block_mask``); the labels are computed on the CPU, one state at a time (~30 us each here).
+with :math:`c` :data:`SCRIPT_CLIP` (the script's full-scale actions, :math:`\pm 1`, would
+have no finite mean).  It reads the Dictstate layout the script reads (``observation``,
+``desired_goal``, ``block_mask``); the labels are computed on the CPU, one state at a time
+(~30 us each here).
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Dict, Optional, Union
+from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -61,6 +69,11 @@ from sb3_blocks.envs.scripted import PickAndPlaceScript
 DIVERGENCES = ("forward", "reverse")
 #: The ``teacher`` value that selects the pick-and-place script instead of a model zip.
 SCRIPT_TEACHER = "script"
+#: The spread (before the squashing) of the Gaussian the script teaches: its noise in
+#: ``ScriptedTakeover`` is 0.1 too, at which it still builds 3-block towers in 0.80 of 50.
+SCRIPT_STD = 0.1
+#: The script's actions are clipped to this before ``artanh`` (``tanh(2.09)``).
+SCRIPT_CLIP = 0.97
 
 
 def gaussian_kl(mean_p: Tensor, log_std_p: Tensor, mean_q: Tensor, log_std_q: Tensor) -> Tensor:
@@ -188,23 +201,20 @@ class ScriptTeacherTerm:
 
     :param coef: the initial weight :math:`\\lambda` (> 0)
     :param steps: updates over which the weight decays linearly to 0 (0: constant)
-    :param divergence: only ``"forward"`` (the default, which the model teacher's term reads):
-        the script has no Gaussian to take a divergence to
+    :param divergence: ``"forward"`` (the default), the KL from the script's Gaussian to the
+        student's, or ``"reverse"``, from the student's to the script's
     :raises ValueError: for a weight that is not a finite number > 0, a negative ``steps`` or
         another ``divergence``
     """
 
     path = SCRIPT_TEACHER
-    #: what :meth:`loss` divided by the weight is, as GraphSAC logs it (``train/teacher_mse``)
-    log_name = "teacher_mse"
+    #: what :meth:`loss` divided by the weight is, as GraphSAC logs it (``train/teacher_kl``)
+    log_name = "teacher_kl"
 
     def __init__(self, coef: float, steps: int = 0, divergence: str = "forward") -> None:
         _check_weight(coef, steps)
-        if divergence != "forward":
-            raise ValueError(
-                f"teacher_divergence={divergence!r} needs a model teacher: the script's term is a squared "
-                "distance of actions; leave teacher_divergence at 'forward'"
-            )
+        if divergence not in DIVERGENCES:
+            raise ValueError(f"teacher_divergence must be one of {', '.join(DIVERGENCES)}, got {divergence!r}")
         self.coef, self.steps, self.divergence = float(coef), int(steps), divergence
         self.script = PickAndPlaceScript()
 
@@ -212,10 +222,16 @@ class ScriptTeacherTerm:
         """The weight after ``n_updates`` updates."""
         return _coef_at(self.coef, self.steps, n_updates)
 
+    def gaussian(self, observations: Any) -> Tuple[Tensor, Tensor]:
+        """The script's Gaussian ``(mean, log_std)``, each ``(B, 4)``, on ``observations``."""
+        actions = script_actions(self.script, observations)
+        mean = torch.atanh(actions.clamp(-SCRIPT_CLIP, SCRIPT_CLIP))
+        return mean, torch.full_like(mean, math.log(SCRIPT_STD))
+
     def loss(self, observations: Any, mean: Tensor, log_std: Tensor, n_updates: int) -> Optional[Tensor]:
-        """:math:`\\lambda_t` times the mean squared distance of ``tanh(mean)`` (the actor's
-        deterministic actions ``(B, 4)``) to the script's on ``observations``; None once the
-        weight is 0 (``log_std`` is not used: the script has no spread).
+        """:math:`\\lambda_t` times the mean KL between the script's Gaussian and the student's
+        ``(mean, log_std)``, each ``(B, 4)`` (in the direction of ``divergence``); None once the
+        weight is 0.
 
         :raises ValueError: when the student's actions are not the script's 4 (motion, fingers)
         """
@@ -226,11 +242,13 @@ class ScriptTeacherTerm:
             raise ValueError(
                 f"the script teaches 4-dimensional Fetch actions, the student's are {tuple(mean.shape[1:])}"
             )
-        target = script_actions(self.script, observations)
-        return coef * (torch.tanh(mean) - target).pow(2).sum(dim=-1).mean()
+        mean_t, log_std_t = self.gaussian(observations)
+        if self.divergence == "reverse":
+            return coef * gaussian_kl(mean, log_std, mean_t, log_std_t).mean()
+        return coef * gaussian_kl(mean_t, log_std_t, mean, log_std).mean()
 
     def __repr__(self) -> str:
-        return f"ScriptTeacherTerm(coef={self.coef}, steps={self.steps})"
+        return f"ScriptTeacherTerm(coef={self.coef}, steps={self.steps}, divergence={self.divergence!r})"
 
 
 def teacher_term(
@@ -245,6 +263,8 @@ def teacher_term(
 
 __all__ = [
     "DIVERGENCES",
+    "SCRIPT_CLIP",
+    "SCRIPT_STD",
     "SCRIPT_TEACHER",
     "ScriptTeacherTerm",
     "TeacherTerm",

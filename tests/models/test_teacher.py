@@ -13,7 +13,15 @@ from sb3_blocks.envs import FetchBlockConstructionEnv
 from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.algorithms import load_networks
-from sb3_blocks.models.teacher import ScriptTeacherTerm, TeacherTerm, gaussian_kl, load_policy, script_actions
+from sb3_blocks.models.teacher import (
+    SCRIPT_CLIP,
+    SCRIPT_STD,
+    ScriptTeacherTerm,
+    TeacherTerm,
+    gaussian_kl,
+    load_policy,
+    script_actions,
+)
 from tests.models.helpers import TINY, _her_model, _observations
 
 torch.set_num_threads(1)
@@ -150,7 +158,7 @@ def test_the_reverse_divergence_is_the_kl_from_the_student_and_is_checked(teache
         _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="t.zip", teacher_divergence="js")
 
 
-def test_the_script_term_is_the_squared_distance_to_the_scripts_noiseless_clipped_action():
+def test_the_script_term_is_the_kl_from_a_narrow_gaussian_on_the_scripts_noiseless_clipped_action():
     env = FetchBlockConstructionEnv(n_blocks=2)
     obs = _observations(env, n=6)
     script = PickAndPlaceScript()
@@ -161,27 +169,33 @@ def test_the_script_term_is_the_squared_distance_to_the_scripts_noiseless_clippe
     assert labels.shape == (6, 4) and labels.dtype == torch.float32
     np.testing.assert_allclose(labels.numpy(), expected, atol=1e-6)
     assert labels.abs().max() <= 1.0 and (labels[:, 3].abs() == 1.0).all()  # the fingers open or close
-    mean = torch.randn(6, 4)
     term = ScriptTeacherTerm(3.0, steps=100)
-    torch.testing.assert_close(
-        term.loss(obs, mean, torch.zeros(6, 4), 0), 3.0 * (mean.tanh() - labels).pow(2).sum(1).mean()
-    )
-    torch.testing.assert_close(
-        term.loss(obs, mean, torch.zeros(6, 4), 50), 1.5 * (mean.tanh() - labels).pow(2).sum(1).mean()
-    )
-    assert term.loss(obs, mean, torch.zeros(6, 4), 100) is None
+    mean_t, log_std_t = term.gaussian(obs)
+    torch.testing.assert_close(mean_t, torch.atanh(labels.clamp(-SCRIPT_CLIP, SCRIPT_CLIP)))
+    torch.testing.assert_close(log_std_t, torch.full((6, 4), math.log(SCRIPT_STD)))
+    assert (mean_t[:, 3].abs() - math.atanh(SCRIPT_CLIP)).abs().max() < 1e-5  # +-1 has no finite mean
+    mean, log_std = torch.randn(6, 4), torch.randn(6, 4) - 1
+    kl = gaussian_kl(mean_t, log_std_t, mean, log_std).mean()
+    torch.testing.assert_close(term.loss(obs, mean, log_std, 0), 3.0 * kl)
+    torch.testing.assert_close(term.loss(obs, mean, log_std, 50), 1.5 * kl)
+    assert term.loss(obs, mean, log_std, 100) is None
+    reverse = ScriptTeacherTerm(1.0, divergence="reverse").loss(obs, mean, log_std, 0)
+    torch.testing.assert_close(reverse, gaussian_kl(mean, log_std, mean_t, log_std_t).mean())
+    # a student on the script's Gaussian pays nothing
+    torch.testing.assert_close(term.loss(obs, mean_t, log_std_t, 0), torch.tensor(0.0), atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="the script teaches 4-dimensional Fetch actions, the student's are \\(3,\\)"):
         term.loss(obs, torch.zeros(6, 3), torch.zeros(6, 3), 0)
-    with pytest.raises(ValueError, match="teacher_divergence='reverse' needs a model teacher"):
-        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="script", teacher_divergence="reverse")
+    with pytest.raises(ValueError, match="teacher_divergence must be one of forward, reverse, got 'js'"):
+        _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="script", teacher_divergence="js")
     with pytest.raises(ValueError, match="teacher_coef must be a finite number > 0 with a teacher, got -1"):
         ScriptTeacherTerm(-1)
 
 
-def _script_error(student, obs) -> float:
+def _script_kl(student, obs) -> float:
     with torch.no_grad():
-        actions = student.actor(obs, deterministic=True)
-    return float((actions - script_actions(PickAndPlaceScript(), obs)).pow(2).sum(1).mean())
+        mean, log_std, _ = student.actor.get_action_dist_params(obs)
+    mean_t, log_std_t = ScriptTeacherTerm(1.0).gaussian(obs)
+    return float(gaussian_kl(mean_t, log_std_t, mean, log_std).mean())
 
 
 def test_the_script_as_teacher_pulls_the_actor_to_its_actions_and_survives_save_and_load(tmp_path):
@@ -197,11 +211,11 @@ def test_the_script_as_teacher_pulls_the_actor_to_its_actions_and_survives_save_
     )
     student.learn(student.learning_starts)  # fills the buffer, no update yet
     obs = student.replay_buffer.sample(64, env=None).observations
-    before = _script_error(student, obs)
+    before = _script_kl(student, obs)
     student.learn(150, reset_num_timesteps=False)
-    assert _script_error(student, obs) < before / 2, (before, _script_error(student, obs))
+    assert _script_kl(student, obs) < before / 2, (before, _script_kl(student, obs))
     logged = student.logger.name_to_value
-    assert "train/teacher_mse" in logged and "train/teacher_kl" not in logged and "train/actor_loss" not in logged
+    assert "train/teacher_kl" in logged and "train/actor_loss" not in logged
     student.save(tmp_path / "student.zip")
     loaded = GraphSAC.load(tmp_path / "student.zip", env=student.get_env())
     assert (loaded.teacher, loaded.teacher_coef, loaded.teacher_warmup_steps) == ("script", 1.0, 10_000)
