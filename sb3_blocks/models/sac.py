@@ -82,7 +82,7 @@ not modified.  Models saved by ``GraphSAC`` load with ``SAC.load`` and the other
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Any, ClassVar, Dict, Iterator, List, Optional, Sequence, Tuple, Type, Union
+from typing import Any, ClassVar, Dict, Iterator, List, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch
@@ -96,7 +96,7 @@ from torch import Tensor
 from sb3_blocks.models.demos import DemoIndex, q_filtered_bc_loss
 from sb3_blocks.models.executed import ExecutedActionMixin
 from sb3_blocks.models.policies import GraphSACPolicy
-from sb3_blocks.models.teacher import ScriptTeacherTerm, TeacherTerm, teacher_term
+from sb3_blocks.models.teacher import GaussianTeacherTerm, teacher_term
 
 
 def checked_warmup_steps(value: Any) -> int:
@@ -252,7 +252,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         self.teacher_coef = teacher_coef
         self.teacher_steps = teacher_steps
         self.teacher_divergence = teacher_divergence
-        self.teacher_term: Optional[Union[TeacherTerm, ScriptTeacherTerm]] = None
+        self.teacher_term: Optional[GaussianTeacherTerm] = None
         self._teacher_term()  # checks the settings
         self.teacher_warmup_steps = checked_teacher_warmup(teacher_warmup_steps, self.teacher, teacher_steps)
         super().__init__(*args, **kwargs)
@@ -262,7 +262,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         teacher (the model keeps its path)."""
         return [*super()._excluded_save_params(), "demo_index", "teacher_term"]
 
-    def _teacher_term(self) -> Optional[Union[TeacherTerm, ScriptTeacherTerm]]:
+    def _teacher_term(self) -> Optional[GaussianTeacherTerm]:
         """The teacher term of the current settings (built again when they changed, e.g. after
         ``load``, which restores the settings but not the loaded teacher); None without one."""
         teacher = getattr(self, "teacher", None)
@@ -424,7 +424,7 @@ class GraphSAC(ExecutedActionMixin, SAC):
         if teacher is not None:
             self.logger.record("train/teacher_coef", teacher.coef_at(self._n_updates))
             if teacher_kls:
-                self.logger.record(f"train/{teacher.log_name}", np.mean(teacher_kls))
+                self.logger.record("train/teacher_kl", np.mean(teacher_kls))
         if self.bc_coef > 0:
             self.logger.record("train/bc_demos", self.demo_index.count)
             if bc_losses:

@@ -109,21 +109,11 @@ def load_policy(path: Union[str, Path], device: Union[str, torch.device] = "cpu"
     return policy
 
 
-def _check_weight(coef: Any, steps: Any) -> None:
-    if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not (math.isfinite(coef) and coef > 0):
-        raise ValueError(f"teacher_coef must be a finite number > 0 with a teacher, got {coef!r}")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"teacher_steps must be an integer >= 0 (0: a constant weight), got {steps!r}")
+class GaussianTeacherTerm:
+    """What both teacher terms share: the weight :math:`\\lambda` decaying over ``steps``
+    updates and the KL in the direction of ``divergence`` between the teacher's Gaussian,
+    which a subclass gives in :meth:`gaussian`, and the student's.
 
-
-def _coef_at(coef: float, steps: int, n_updates: int) -> float:
-    return coef if steps == 0 else coef * max(0.0, 1.0 - n_updates / steps)
-
-
-class TeacherTerm:
-    """The kickstarting term of the module's docstring for one teacher.
-
-    :param path: the teacher's model zip (a squashed-Gaussian policy: SAC, TQC)
     :param coef: the initial weight :math:`\\lambda` (> 0)
     :param steps: updates over which the weight decays linearly to 0 (0: constant)
     :param divergence: ``"forward"`` (the default), KL from the teacher to the student, or
@@ -132,19 +122,62 @@ class TeacherTerm:
         another ``divergence``
     """
 
-    #: what :meth:`loss` divided by the weight is, as GraphSAC logs it (``train/teacher_kl``)
-    log_name = "teacher_kl"
+    path: str
 
-    def __init__(self, path: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward") -> None:
-        _check_weight(coef, steps)
+    def __init__(self, coef: float, steps: int = 0, divergence: str = "forward") -> None:
+        if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not (math.isfinite(coef) and coef > 0):
+            raise ValueError(f"teacher_coef must be a finite number > 0 with a teacher, got {coef!r}")
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise ValueError(f"teacher_steps must be an integer >= 0 (0: a constant weight), got {steps!r}")
         if divergence not in DIVERGENCES:
             raise ValueError(f"teacher_divergence must be one of {', '.join(DIVERGENCES)}, got {divergence!r}")
-        self.path, self.coef, self.steps, self.divergence = str(path), float(coef), int(steps), divergence
-        self._policy: Optional[BasePolicy] = None
+        self.coef, self.steps, self.divergence = float(coef), int(steps), divergence
 
     def coef_at(self, n_updates: int) -> float:
         """The weight after ``n_updates`` updates."""
-        return _coef_at(self.coef, self.steps, n_updates)
+        if self.steps == 0:
+            return self.coef
+        return self.coef * max(0.0, 1.0 - n_updates / self.steps)
+
+    def gaussian(self, observations: Any, mean: Tensor) -> Tuple[Tensor, Tensor]:
+        """The teacher's Gaussian ``(mean, log_std)`` on ``observations``, each of the shape of
+        the student's ``mean``."""
+        raise NotImplementedError
+
+    def loss(self, observations: Any, mean: Tensor, log_std: Tensor, n_updates: int) -> Optional[Tensor]:
+        """:math:`\\lambda_t` times the mean KL between the teacher's and the student's Gaussian
+        ``(mean, log_std)`` on ``observations`` (in the direction of ``divergence``); None once
+        the weight is 0."""
+        coef = self.coef_at(n_updates)
+        if coef <= 0:
+            return None
+        mean_t, log_std_t = self.gaussian(observations, mean)
+        if self.divergence == "reverse":
+            return coef * gaussian_kl(mean, log_std, mean_t, log_std_t).mean()
+        return coef * gaussian_kl(mean_t, log_std_t, mean, log_std).mean()
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}({self.path!r}, coef={self.coef}, steps={self.steps}, "
+            f"divergence={self.divergence!r})"
+        )
+
+
+class TeacherTerm(GaussianTeacherTerm):
+    """The kickstarting term of the module's docstring for one teacher model.
+
+    :param path: the teacher's model zip (a squashed-Gaussian policy: SAC, TQC)
+    :param coef: the initial weight :math:`\\lambda` (> 0)
+    :param steps: updates over which the weight decays linearly to 0 (0: constant)
+    :param divergence: ``"forward"`` (the default), KL from the teacher to the student, or
+        ``"reverse"``, KL from the student to the teacher (see the module docstring)
+    :raises ValueError: as :class:`GaussianTeacherTerm`
+    """
+
+    def __init__(self, path: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward") -> None:
+        super().__init__(coef, steps, divergence)
+        self.path = str(path)
+        self._policy: Optional[BasePolicy] = None
 
     def policy(self, device: Union[str, torch.device]) -> BasePolicy:
         """The teacher's policy, loaded on first use.
@@ -158,16 +191,11 @@ class TeacherTerm:
             self._policy = policy
         return self._policy
 
-    def loss(self, observations: Any, mean: Tensor, log_std: Tensor, n_updates: int) -> Optional[Tensor]:
-        """:math:`\\lambda_t` times the mean KL between the teacher's and the student's Gaussian
-        ``(mean, log_std)`` on ``observations`` (in the direction of ``divergence``); None once
-        the weight is 0.
+    def gaussian(self, observations: Any, mean: Tensor) -> Tuple[Tensor, Tensor]:
+        """The teacher actor's Gaussian on ``observations`` (no gradient).
 
         :raises ValueError: when the teacher's actions have another size than the student's
         """
-        coef = self.coef_at(n_updates)
-        if coef <= 0:
-            return None
         with torch.no_grad():
             mean_t, log_std_t, _ = self.policy(mean.device).actor.get_action_dist_params(observations)  # type: ignore
         if mean_t.shape != mean.shape:
@@ -175,12 +203,7 @@ class TeacherTerm:
                 f"teacher {self.path} gives actions of shape {tuple(mean_t.shape[1:])}, "
                 f"the student {tuple(mean.shape[1:])}"
             )
-        if self.divergence == "reverse":
-            return coef * gaussian_kl(mean, log_std, mean_t, log_std_t).mean()
-        return coef * gaussian_kl(mean_t, log_std_t, mean, log_std).mean()
-
-    def __repr__(self) -> str:
-        return f"TeacherTerm({self.path!r}, coef={self.coef}, steps={self.steps}, divergence={self.divergence!r})"
+        return mean_t, log_std_t
 
 
 def script_actions(script: Any, observations: Dict[str, Tensor]) -> Tensor:
@@ -196,64 +219,40 @@ def script_actions(script: Any, observations: Dict[str, Tensor]) -> Tensor:
     return torch.as_tensor(np.clip(actions, -1.0, 1.0), device=first.device)
 
 
-class ScriptTeacherTerm:
+class ScriptTeacherTerm(GaussianTeacherTerm):
     """The script's term of the module's docstring (``teacher="script"``).
 
     :param coef: the initial weight :math:`\\lambda` (> 0)
     :param steps: updates over which the weight decays linearly to 0 (0: constant)
     :param divergence: ``"forward"`` (the default), the KL from the script's Gaussian to the
         student's, or ``"reverse"``, from the student's to the script's
-    :raises ValueError: for a weight that is not a finite number > 0, a negative ``steps`` or
-        another ``divergence``
+    :raises ValueError: as :class:`GaussianTeacherTerm`
     """
 
     path = SCRIPT_TEACHER
-    #: what :meth:`loss` divided by the weight is, as GraphSAC logs it (``train/teacher_kl``)
-    log_name = "teacher_kl"
 
     def __init__(self, coef: float, steps: int = 0, divergence: str = "forward") -> None:
-        _check_weight(coef, steps)
-        if divergence not in DIVERGENCES:
-            raise ValueError(f"teacher_divergence must be one of {', '.join(DIVERGENCES)}, got {divergence!r}")
-        self.coef, self.steps, self.divergence = float(coef), int(steps), divergence
+        super().__init__(coef, steps, divergence)
         self.script = PickAndPlaceScript()
 
-    def coef_at(self, n_updates: int) -> float:
-        """The weight after ``n_updates`` updates."""
-        return _coef_at(self.coef, self.steps, n_updates)
+    def gaussian(self, observations: Any, mean: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+        """The script's Gaussian ``(mean, log_std)``, each ``(B, 4)``, on ``observations``.
 
-    def gaussian(self, observations: Any) -> Tuple[Tensor, Tensor]:
-        """The script's Gaussian ``(mean, log_std)``, each ``(B, 4)``, on ``observations``."""
-        actions = script_actions(self.script, observations)
-        mean = torch.atanh(actions.clamp(-SCRIPT_CLIP, SCRIPT_CLIP))
-        return mean, torch.full_like(mean, math.log(SCRIPT_STD))
-
-    def loss(self, observations: Any, mean: Tensor, log_std: Tensor, n_updates: int) -> Optional[Tensor]:
-        """:math:`\\lambda_t` times the mean KL between the script's Gaussian and the student's
-        ``(mean, log_std)``, each ``(B, 4)`` (in the direction of ``divergence``); None once the
-        weight is 0.
-
-        :raises ValueError: when the student's actions are not the script's 4 (motion, fingers)
+        :raises ValueError: when the student's actions (``mean``, if given) are not the
+            script's 4 (motion, fingers)
         """
-        coef = self.coef_at(n_updates)
-        if coef <= 0:
-            return None
-        if mean.shape[-1] != 4:
+        if mean is not None and mean.shape[-1] != 4:
             raise ValueError(
                 f"the script teaches 4-dimensional Fetch actions, the student's are {tuple(mean.shape[1:])}"
             )
-        mean_t, log_std_t = self.gaussian(observations)
-        if self.divergence == "reverse":
-            return coef * gaussian_kl(mean, log_std, mean_t, log_std_t).mean()
-        return coef * gaussian_kl(mean_t, log_std_t, mean, log_std).mean()
-
-    def __repr__(self) -> str:
-        return f"ScriptTeacherTerm(coef={self.coef}, steps={self.steps}, divergence={self.divergence!r})"
+        actions = script_actions(self.script, observations)
+        mean_t = torch.atanh(actions.clamp(-SCRIPT_CLIP, SCRIPT_CLIP))
+        return mean_t, torch.full_like(mean_t, math.log(SCRIPT_STD))
 
 
 def teacher_term(
     teacher: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward"
-) -> Union[TeacherTerm, ScriptTeacherTerm]:
+) -> GaussianTeacherTerm:
     """The term for GraphSAC's ``teacher``: :class:`ScriptTeacherTerm` for ``"script"``,
     else :class:`TeacherTerm` of that model zip (arguments as theirs)."""
     if str(teacher) == SCRIPT_TEACHER:
@@ -263,6 +262,7 @@ def teacher_term(
 
 __all__ = [
     "DIVERGENCES",
+    "GaussianTeacherTerm",
     "SCRIPT_CLIP",
     "SCRIPT_STD",
     "SCRIPT_TEACHER",
