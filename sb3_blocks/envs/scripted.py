@@ -183,9 +183,9 @@ class PickAndPlaceScript:
 
     def _park(self, j: int, blocks: np.ndarray, goals: np.ndarray, table_goals: List[int]) -> Optional[np.ndarray]:
         """Where held block ``j`` is to be put down out of the way of a table goal: on the
-        table, :data:`PARK` from that goal on the line from it through the block; None when
-        ``j`` is not in the way (nearer than ``PARK - OVER``) nor on its way down there (lifted
-        and nearer than ``PARK + OVER``)."""
+        table, :data:`PARK` from that goal on the line from it through the block.  None unless
+        ``j`` lies nearer than ``PARK - OVER`` to such a goal (still in the way), or is lifted
+        and nearer than ``PARK + OVER`` (on its way down there)."""
         lifted = blocks[j, 2] > self.table_height + 0.01
         g = self._crowds(j, blocks, goals, table_goals, PARK + OVER if lifted else PARK - OVER)
         if g is None:
