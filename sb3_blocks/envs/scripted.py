@@ -15,6 +15,8 @@ gripper at ``observation[10 + 15 i :][:6]``, the goals in ``desired_goal``, and,
 ``block_mask``.  Goals in the air with nothing beneath them (stack False) are held where they
 are, never let go of.  It is not a policy to learn from blindly: its grasps fail now and then
 (a block knocked, a corner caught), as a learner's would, and its moves are straight lines.
+``funnel=True`` gives a version to learn from: it moves down a funnel instead (its motion
+changes continuously with the state, up to the grasp and the release) and builds as well.
 
 Usage::
 
@@ -57,6 +59,13 @@ CLEARANCE = 0.06
 CROWDING = 0.08
 #: How far from that goal (x, y) it is put down, on the line from the goal through the block.
 PARK = 0.12
+#: ``funnel=True``: within this horizontal distance of its target the moved point (the grip
+#: site, or a held block) may be level with the target (metres) ...
+FUNNEL_MOUTH = 0.012
+#: ... and farther out it keeps above the target by this much per metre, up to the travel height.
+FUNNEL_SLOPE = 4.0
+#: ... and its horizontal motion fades out linearly over this depth below that height (metres).
+FUNNEL_DEPTH = 0.02
 
 
 class PickAndPlaceScript:
@@ -69,10 +78,22 @@ class PickAndPlaceScript:
     :param seed: seed of the noise
     :param table_height: the centre height of a block resting on the table (metres; the env's
         ``height_offset``, ~0.425 for the shipped scene): goals there need no support
+    :param funnel: move in a funnel (a teaching version): the target height of the moved point
+        is a continuous function of its horizontal distance to the target (level with it within
+        :data:`FUNNEL_MOUTH`, rising at :data:`FUNNEL_SLOPE` to the travel height), and its
+        horizontal motion fades out over :data:`FUNNEL_DEPTH` below that height, so the motion
+        is continuous in the state up to the grasp and up to the release, where the default
+        switches between "rise", "move level" and "descend" (whose labels point against each
+        other at the switch, a fixed point for a smooth learner imitating them)
     """
 
     def __init__(
-        self, gain: float = 10.0, noise: float = 0.0, seed: Optional[int] = None, table_height: float = TABLE_HEIGHT
+        self,
+        gain: float = 10.0,
+        noise: float = 0.0,
+        seed: Optional[int] = None,
+        table_height: float = TABLE_HEIGHT,
+        funnel: bool = False,
     ) -> None:
         if not gain > 0:
             raise ValueError(f"gain must be > 0 (action per metre of error), got {gain!r}")
@@ -81,6 +102,7 @@ class PickAndPlaceScript:
         self.gain = float(gain)
         self.table_height = float(table_height)
         self.noise = float(noise)
+        self.funnel = bool(funnel)
         self.rng = np.random.default_rng(seed)
 
     def seed(self, seed: Optional[int]) -> None:
@@ -141,9 +163,14 @@ class PickAndPlaceScript:
         in_way = [j for j in todo if self._crowds(j, blocks, goals, table_goals) is not None]
         i = int(in_way[0] if in_way else next((j for j in todo if self._placeable(j, goals, placed)), todo[0]))
         block = blocks[i]
+        travel = max(tallest, float(block[2])) + CLEARANCE
+        if self.funnel:  # closed fingers (a grasp on nothing) raise the funnel while they open
+            closed = float(np.clip((OPEN_WIDTH - width) / (OPEN_WIDTH - HOLD_WIDTH), 0.0, 1.0))
+            lifted = np.r_[block[:2], block[2] + 0.5 * CLEARANCE * closed]
+            at = np.linalg.norm(grip - block) < 2 * AT
+            return self._funnel(grip, lifted, travel), -1.0 if at else 1.0
         if np.linalg.norm(grip - block) < 2 * AT:
             return np.zeros(3), -1.0  # at the block: close
-        travel = max(tallest, float(block[2])) + CLEARANCE
         above = np.r_[block[:2], block[2] + 0.5 * CLEARANCE]
         if np.linalg.norm(grip[:2] - block[:2]) > OVER:
             return self._travel(grip, above, travel), 1.0
@@ -166,10 +193,24 @@ class PickAndPlaceScript:
     ) -> np.ndarray:
         """Move a held block to its goal: up to a travel height, over, down."""
         height = max(tallest, float(goal[2])) + CLEARANCE + BLOCK_SIZE * 0.5
+        if self.funnel:
+            return self._funnel(block, goal, height)
         offset = -relative  # grip site minus block centre
         if np.linalg.norm(block[:2] - goal[:2]) > OVER:
             return self._travel(grip, np.r_[goal[:2] + offset[:2], goal[2] + 0.5 * CLEARANCE], height)
         return self._towards(block, goal)
+
+    def _funnel(self, point: np.ndarray, target: np.ndarray, height: float) -> np.ndarray:
+        """The motion that takes ``point`` to ``target`` down a funnel around it (``funnel=True``):
+        towards the funnel's wall, at ``target``'s height within :data:`FUNNEL_MOUTH` (x, y) of
+        it and :data:`FUNNEL_SLOPE` higher per metre beyond, up to ``height``; the horizontal
+        part fades out over :data:`FUNNEL_DEPTH` below the wall (rise before moving over)."""
+        distance = float(np.linalg.norm(point[:2] - target[:2]))
+        top = max(height, float(target[2]))
+        wall = min(top, float(target[2]) + FUNNEL_SLOPE * max(distance - FUNNEL_MOUTH, 0.0))
+        level = float(np.clip(1.0 - (wall - point[2]) / FUNNEL_DEPTH, 0.0, 1.0))
+        error = np.r_[(target[:2] - point[:2]) * level, wall - point[2]]
+        return self.gain * error
 
     @staticmethod
     def _crowds(

@@ -61,7 +61,7 @@ that have not yet seen the student's data, is left out) and the entropy coeffici
 its value, while the critics learn as usual on the data of a policy close to the teacher.
 ``teacher_divergence="reverse"`` takes the KL from the actor's Gaussian to the teacher's
 instead, which holds a student wider than the teacher to the teacher's means more firmly.
-``teacher="script"`` makes the pick-and-place script the teacher
+``teacher="script"`` (or ``"script:funnel"``, its teaching version) makes the pick-and-place script the teacher
 (:class:`~sb3_blocks.models.teacher.ScriptTeacherTerm`): a narrow Gaussian around the
 script's action on each of the batch's states.
 Logged: ``train/teacher_kl`` (the unweighted KL, in the direction used) and
@@ -195,8 +195,8 @@ class GraphSAC(ExecutedActionMixin, SAC):
     :param bc_q_filter: clone a demonstrated action only where the critics rate it above the
         actor's own (True, the default); False clones every one
     :param teacher: a trained model's zip whose policy the actor is pulled toward (see the
-        module docstring), or ``"script"`` for the pick-and-place script; None (the default):
-        no teacher
+        module docstring), or ``"script"`` for the pick-and-place script (``"script:funnel"``
+        for its teaching version); None (the default): no teacher
     :param teacher_coef: the teacher term's initial weight (> 0 with a teacher)
     :param teacher_steps: updates over which that weight decays linearly to 0 (0: constant)
     :param teacher_warmup_steps: number of first updates in which the actor learns the

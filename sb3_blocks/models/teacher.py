@@ -49,7 +49,9 @@ noise):
 with :math:`c` :data:`SCRIPT_CLIP` (the script's full-scale actions, :math:`\pm 1`, would
 have no finite mean).  It reads the Dictstate layout the script reads (``observation``,
 ``desired_goal``, ``block_mask``); the labels are computed on the CPU, one state at a time
-(~30 us each here).
+(~30 us each here).  ``teacher="script:funnel"`` teaches the script's teaching version
+(``PickAndPlaceScript(funnel=True)``), whose motion is continuous in the state up to the grasp
+and the release.
 """
 
 from __future__ import annotations
@@ -69,6 +71,11 @@ from sb3_blocks.envs.scripted import PickAndPlaceScript
 DIVERGENCES = ("forward", "reverse")
 #: The ``teacher`` value that selects the pick-and-place script instead of a model zip.
 SCRIPT_TEACHER = "script"
+#: The ``teacher`` value that selects the script's teaching version, which moves in a funnel
+#: (:class:`~sb3_blocks.envs.scripted.PickAndPlaceScript` with ``funnel=True``).
+FUNNEL_SCRIPT_TEACHER = "script:funnel"
+#: The script's keyword arguments for each of those ``teacher`` values.
+SCRIPT_TEACHERS: Dict[str, Dict[str, Any]] = {SCRIPT_TEACHER: {}, FUNNEL_SCRIPT_TEACHER: {"funnel": True}}
 #: The spread (before the squashing) of the Gaussian the script teaches: its noise in
 #: ``ScriptedTakeover`` is 0.1 too, at which it still builds 3-block towers in 0.80 of 50.
 SCRIPT_STD = 0.1
@@ -220,20 +227,23 @@ def script_actions(script: Any, observations: Dict[str, Tensor]) -> Tensor:
 
 
 class ScriptTeacherTerm(GaussianTeacherTerm):
-    """The script's term of the module's docstring (``teacher="script"``).
+    """The script's term of the module's docstring (``teacher="script"``, or
+    ``"script:funnel"`` for the script's teaching version).
 
     :param coef: the initial weight :math:`\\lambda` (> 0)
     :param steps: updates over which the weight decays linearly to 0 (0: constant)
     :param divergence: ``"forward"`` (the default), the KL from the script's Gaussian to the
         student's, or ``"reverse"``, from the student's to the script's
-    :raises ValueError: as :class:`GaussianTeacherTerm`
+    :param name: which script, a key of :data:`SCRIPT_TEACHERS`
+    :raises ValueError: as :class:`GaussianTeacherTerm`, or for an unknown ``name``
     """
 
-    path = SCRIPT_TEACHER
-
-    def __init__(self, coef: float, steps: int = 0, divergence: str = "forward") -> None:
+    def __init__(self, coef: float, steps: int = 0, divergence: str = "forward", name: str = SCRIPT_TEACHER) -> None:
         super().__init__(coef, steps, divergence)
-        self.script = PickAndPlaceScript()
+        if name not in SCRIPT_TEACHERS:
+            raise ValueError(f"unknown script teacher {name!r}: use one of {sorted(SCRIPT_TEACHERS)}")
+        self.path = name
+        self.script = PickAndPlaceScript(**SCRIPT_TEACHERS[name])
 
     def gaussian(self, observations: Any, mean: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """The script's Gaussian ``(mean, log_std)``, each ``(B, 4)``, on ``observations``.
@@ -253,19 +263,22 @@ class ScriptTeacherTerm(GaussianTeacherTerm):
 def teacher_term(
     teacher: Union[str, Path], coef: float, steps: int = 0, divergence: str = "forward"
 ) -> GaussianTeacherTerm:
-    """The term for GraphSAC's ``teacher``: :class:`ScriptTeacherTerm` for ``"script"``,
-    else :class:`TeacherTerm` of that model zip (arguments as theirs)."""
-    if str(teacher) == SCRIPT_TEACHER:
-        return ScriptTeacherTerm(coef, steps, divergence)
+    """The term for GraphSAC's ``teacher``: :class:`ScriptTeacherTerm` for a key of
+    :data:`SCRIPT_TEACHERS` (``"script"``, ``"script:funnel"``; another ``"script:..."`` is an
+    error), else :class:`TeacherTerm` of that model zip (arguments as theirs)."""
+    if str(teacher) in SCRIPT_TEACHERS or str(teacher).startswith(SCRIPT_TEACHER + ":"):
+        return ScriptTeacherTerm(coef, steps, divergence, str(teacher))
     return TeacherTerm(teacher, coef, steps, divergence)
 
 
 __all__ = [
     "DIVERGENCES",
+    "FUNNEL_SCRIPT_TEACHER",
     "GaussianTeacherTerm",
     "SCRIPT_CLIP",
     "SCRIPT_STD",
     "SCRIPT_TEACHER",
+    "SCRIPT_TEACHERS",
     "ScriptTeacherTerm",
     "TeacherTerm",
     "gaussian_kl",

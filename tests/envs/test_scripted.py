@@ -100,6 +100,55 @@ def test_actions_are_in_the_box_and_noise_is_seeded():
     assert not np.allclose(PickAndPlaceScript(noise=0.5, seed=4)(obs), PickAndPlaceScript(noise=0.5, seed=3)(obs))
 
 
+@pytest.mark.parametrize("kwargs, at_least", [({}, 0.8), ({"p_start_crowded": 1.0}, 0.6)], ids=["standard", "crowded"])
+def test_the_funnel_version_builds_towers_too(kwargs, at_least):
+    """The teaching version (``funnel=True``) builds as the default does (300 standard starts,
+    seeds 24000-24299: 0.960, the default 0.967)."""
+    env = gym.make(env_id(3, reward_type="Incremental", stack_only=True), **kwargs)
+    script = PickAndPlaceScript(table_height=env.unwrapped.height_offset, funnel=True)
+    successes = [run(env, script, seed)[0]["is_success"] for seed in range(10)]
+    assert np.mean(successes) >= at_least, f"funnel script's success {np.mean(successes):.2f} < {at_least}"
+
+
+def _moved(obs, grip, width, block=None, at=None):
+    """``obs`` with the gripper at ``grip`` (fingers ``width`` apart) and block ``block`` at
+    ``at``; the blocks' positions relative to the gripper follow."""
+    o = obs["observation"].copy()
+    o[:3], o[3:5] = grip, width / 2
+    for i in range((len(o) - 10) // 15):
+        if i == block:
+            o[10 + 15 * i : 13 + 15 * i] = at
+        o[13 + 15 * i : 16 + 15 * i] = o[10 + 15 * i : 13 + 15 * i] - grip
+    return {**obs, "observation": o}
+
+
+def test_the_funnel_moves_continuously_towards_the_grasp_and_the_goal():
+    """Along a line through the points where the default script switches from "rise first"
+        to "descend" (12 mm off the block, 1 cm up, or a held block 12 mm off its goal, 2.5 cm up,
+    out of reach of the release at 2 cm), the funnel
+        version's motion changes by less than 0.1 per 0.5 mm, the default's jumps by more than 0.5;
+        and the funnel's motion vanishes only at its target (nowhere to stall but there)."""
+    env = make(3, reward_type="Incremental", stack_only=True)
+    obs, _ = env.reset(seed=0)
+    funnel, straight = PickAndPlaceScript(funnel=True), PickAndPlaceScript()
+    goals = obs["desired_goal"][:9].reshape(3, 3)
+    first = int(np.argmin(goals[:, 2]))  # the base: the block both scripts go for first
+    block = obs["observation"][10 + 15 * first : 13 + 15 * first].copy()
+    line = np.arange(0.0, 0.04, 0.0005)
+    approach = [_moved(obs, block + [d, 0.0, 0.01], 0.1) for d in line]
+    carry = [(lambda p: _moved(obs, p, 0.048, first, p))(goals[first] + [d, 0.0, 0.025]) for d in line]
+    for states, what in ((approach, "approach"), (carry, "carry")):
+        for script, bound in ((funnel, "<"), (straight, ">")):
+            motion = np.array([script.plan(state)[0] for state in states]).clip(-1, 1)
+            jump = float(np.abs(np.diff(motion, axis=0)).max())
+            assert (jump < 0.1) if bound == "<" else (jump > 0.5), f"{what}, funnel={script.funnel}: jump {jump:.2f}"
+    rng = np.random.default_rng(0)
+    for point in block + rng.uniform([-0.1, -0.1, -0.02], [0.1, 0.1, 0.12], size=(300, 3)):
+        motion = funnel.plan(_moved(obs, point, 0.1))[0].clip(-1, 1)
+        distance = float(np.linalg.norm(point - block))
+        assert np.linalg.norm(motion) >= 0.15 * min(1.0, funnel.gain * distance), (point - block, motion)
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [({"gain": 0}, "gain must be > 0"), ({"noise": -0.1}, "noise must be >= 0")],

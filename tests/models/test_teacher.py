@@ -14,6 +14,7 @@ from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.algorithms import load_networks
 from sb3_blocks.models.teacher import (
+    FUNNEL_SCRIPT_TEACHER,
     SCRIPT_CLIP,
     SCRIPT_STD,
     ScriptTeacherTerm,
@@ -21,6 +22,7 @@ from sb3_blocks.models.teacher import (
     gaussian_kl,
     load_policy,
     script_actions,
+    teacher_term,
 )
 from tests.models.helpers import TINY, _her_model, _observations
 
@@ -189,6 +191,29 @@ def test_the_script_term_is_the_kl_from_a_narrow_gaussian_on_the_scripts_noisele
         _her_model(cls=GraphSAC, policy=GraphSACPolicy, teacher="script", teacher_divergence="js")
     with pytest.raises(ValueError, match="teacher_coef must be a finite number > 0 with a teacher, got -1"):
         ScriptTeacherTerm(-1)
+
+
+def test_the_funnel_script_teaches_its_own_actions_and_the_model_keeps_the_choice(tmp_path):
+    env = FetchBlockConstructionEnv(n_blocks=2)
+    script, states = PickAndPlaceScript(), []
+    observation, _ = env.reset(seed=0)
+    for _ in range(16):  # the default script's approach to a block: rise, over, descend
+        states.append(observation)
+        observation, *_ = env.step(script(observation))
+    obs = {key: torch.as_tensor(np.stack([s[key] for s in states]), dtype=torch.float32) for key in states[0]}
+    term = teacher_term(FUNNEL_SCRIPT_TEACHER, 1.0)
+    assert isinstance(term, ScriptTeacherTerm) and term.path == "script:funnel" and term.script.funnel
+    labels = script_actions(PickAndPlaceScript(funnel=True), obs)
+    torch.testing.assert_close(term.gaussian(obs)[0], torch.atanh(labels.clamp(-SCRIPT_CLIP, SCRIPT_CLIP)))
+    assert not torch.allclose(labels, script_actions(PickAndPlaceScript(), obs)), "the two scripts move alike"
+    with pytest.raises(
+        ValueError, match=r"unknown script teacher 'script:fast': use one of \['script', 'script:funnel'\]"
+    ):
+        teacher_term("script:fast", 1.0)
+    model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY, teacher="script:funnel")
+    model.save(tmp_path / "model.zip")
+    loaded = GraphSAC.load(tmp_path / "model.zip", env=model.get_env())
+    assert loaded.teacher == "script:funnel" and loaded._teacher_term().script.funnel
 
 
 def _script_kl(student, obs) -> float:
