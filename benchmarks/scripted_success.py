@@ -6,7 +6,9 @@ its own success bounds what those episodes can show.  For each case this runs ``
 episodes (reset seeds ``--seed``, ``--seed + 1``, ...) of the script alone, to the env's time
 limit, and prints the share solved at the last step and the median step of the first success::
 
-    python benchmarks/scripted_success.py --episodes 50 [--noise 0.1]
+    python benchmarks/scripted_success.py --episodes 50 [--noise 0.1] [--funnel]
+
+``--funnel`` runs the script's teaching version (``PickAndPlaceScript(funnel=True)``).
 
 Cases: towers of 1 (stack False: half the goals in the air) to 4 blocks from the standard
 start, a 3-block stack-False goal, and two partial 3-block starts (gripper above the placed
@@ -43,9 +45,11 @@ CASES: List[Tuple[str, int, bool, Dict[str, Any]]] = [
 ]
 
 
-def run_case(n_blocks: int, stack: bool, kwargs: Dict[str, Any], episodes: int, seed: int, noise: float) -> Tuple:
+def run_case(
+    n_blocks: int, stack: bool, kwargs: Dict[str, Any], episodes: int, seed: int, noise: float, funnel: bool = False
+) -> Tuple:
     env = gym.make(env_id(n_blocks, stack), **kwargs)
-    script = PickAndPlaceScript(noise=noise, seed=seed, table_height=env.unwrapped.height_offset)
+    script = PickAndPlaceScript(noise=noise, seed=seed, table_height=env.unwrapped.height_offset, funnel=funnel)
     solved, first = [], []
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
@@ -67,11 +71,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", type=float, default=0.0, help="std of the motion noise (0.1 in P2V3GMXT)")
+    parser.add_argument("--funnel", action="store_true", help="the script's teaching version (funnel=True)")
     args = parser.parse_args()
-    print(f"{args.episodes} episodes per case, reset seeds {args.seed}..., noise {args.noise}")
+    print(f"{args.episodes} episodes per case, reset seeds {args.seed}..., noise {args.noise}, funnel {args.funnel}")
     print("| case | solved | median first-success step | time limit |\n|---|---|---|---|")
     for name, n_blocks, stack, kwargs in CASES:
-        rate, median, limit = run_case(n_blocks, stack, kwargs, args.episodes, args.seed, args.noise)
+        rate, median, limit = run_case(n_blocks, stack, kwargs, args.episodes, args.seed, args.noise, args.funnel)
         print(f"| {name} | {rate:.2f} | {median:.0f} | {limit} |")
 
 

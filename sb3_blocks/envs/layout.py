@@ -23,6 +23,10 @@ BLOCK_OBS_DIM = 15
 GOAL_DIM = 3
 #: The gripper's slot at the end of the goals.
 GRIPPER_GOAL_DIM = 3
+#: Where the velocities lie in the robot part (gripper 3, fingers 2) ...
+ROBOT_VELOCITIES = tuple(range(5, 10))
+#: ... and in each block's part (linear 3, angular 3).
+BLOCK_VELOCITIES = tuple(range(9, 15))
 
 
 def observation_dim(n_slots: int) -> int:
@@ -35,4 +39,13 @@ def goal_dim(n_slots: int) -> int:
     return GOAL_DIM * n_slots + GRIPPER_GOAL_DIM
 
 
-__all__ = ["BLOCK_OBS_DIM", "GOAL_DIM", "GRIPPER_GOAL_DIM", "ROBOT_OBS_DIM", "goal_dim", "observation_dim"]
+__all__ = [
+    "BLOCK_OBS_DIM",
+    "BLOCK_VELOCITIES",
+    "GOAL_DIM",
+    "GRIPPER_GOAL_DIM",
+    "ROBOT_OBS_DIM",
+    "ROBOT_VELOCITIES",
+    "goal_dim",
+    "observation_dim",
+]

@@ -116,6 +116,7 @@ class ScriptedTakeover(GuidedEpisodes):
         the script can finish a construction begun late; 0: the env's own limit.  Wrap inside
         SB3's ``Monitor`` (:mod:`sb3_blocks.training.env_wrappers` does) so that it counts
         the episode's real length
+    :param funnel: the script's teaching version acts (``PickAndPlaceScript(funnel=True)``)
     :raises ValueError: if ``probability`` is not in [0, 1], ``stall_steps`` is not a positive
         integer, or the env has no Dict observation with ``observation``, ``achieved_goal`` and
         ``desired_goal``
@@ -129,6 +130,7 @@ class ScriptedTakeover(GuidedEpisodes):
         noise: float = 0.1,
         gain: float = 10.0,
         extra_steps: int = 0,
+        funnel: bool = False,
     ) -> None:
         super().__init__(env, probability)
         if isinstance(stall_steps, bool) or not isinstance(stall_steps, (int, np.integer)) or stall_steps < 1:
@@ -138,7 +140,7 @@ class ScriptedTakeover(GuidedEpisodes):
         self.extra_steps = int(extra_steps)
         self.stall_steps = int(stall_steps)
         table = float(getattr(env.unwrapped, "height_offset", TABLE_HEIGHT))
-        self.script = PickAndPlaceScript(gain=gain, noise=noise, table_height=table)
+        self.script = PickAndPlaceScript(gain=gain, noise=noise, table_height=table, funnel=funnel)
         self.active = False
         self._obs: Optional[Dict[str, np.ndarray]] = None
         self._best = -np.inf

@@ -51,6 +51,9 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
     :param normalize_input: standardise the node features with running statistics gathered
         in training mode (:class:`~sb3_blocks.models.graph.RunningNormalizer`, shared by all
         nodes); off by default, as Table 2 ("Input normalization: None")
+    :param ignore_velocities: the network sees no velocities (they are zeroed in every node,
+        :class:`~sb3_blocks.models.graph.BlockGraph`): for a student imitating a teacher; off
+        by default
     :raises ValueError: if ``observation_space`` is not a FetchBlockConstruction Dict space,
         for an unknown ``network`` or an argument the network does not take
 
@@ -66,9 +69,11 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
         embed_dim: int = 64,
         network: str = "gatv2",
         normalize_input: bool = False,
+        ignore_velocities: bool = False,
         **network_kwargs: Any,
     ) -> None:
-        graph = BlockGraph(observation_space, normalize=normalize_input)  # validates the space first
+        # validates the space first
+        graph = BlockGraph(observation_space, normalize=normalize_input, ignore_velocities=ignore_velocities)
         super().__init__(observation_space, features_dim=check_positive("embed_dim", embed_dim))
         self.graph = graph
         self.network = check_choice("network", network, NETWORKS)
@@ -89,7 +94,7 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
             and those it does not (e.g. GATv2's ``heads`` for ``"deepset"``)
         :raises ValueError: for an unknown ``network``
         """
-        accepted = set(network_keywords(network)) | {"network", "normalize_input"}
+        accepted = set(network_keywords(network)) | {"network", "normalize_input", "ignore_velocities"}
         dropped = {key: value for key, value in kwargs.items() if key not in accepted}
         kept = {key: value for key, value in kwargs.items() if key not in dropped}
         kept["network"] = network

@@ -32,7 +32,7 @@ import torch
 from gymnasium import spaces
 from torch import Tensor, nn
 
-from sb3_blocks.envs.layout import BLOCK_OBS_DIM, GOAL_DIM, ROBOT_OBS_DIM, goal_dim
+from sb3_blocks.envs.layout import BLOCK_OBS_DIM, BLOCK_VELOCITIES, GOAL_DIM, ROBOT_OBS_DIM, ROBOT_VELOCITIES, goal_dim
 
 #: Robot part of ``observation`` (:mod:`sb3_blocks.envs.layout`).
 ROBOT_DIM = ROBOT_OBS_DIM
@@ -40,6 +40,8 @@ ROBOT_DIM = ROBOT_OBS_DIM
 BLOCK_DIM = BLOCK_OBS_DIM
 #: Size of one node, ``[robot, block i, goal i]``.
 NODE_DIM = ROBOT_DIM + BLOCK_DIM + GOAL_DIM
+#: The node channels that hold velocities (the robot's, then the block's).
+VELOCITY_CHANNELS = (*ROBOT_VELOCITIES, *(ROBOT_DIM + i for i in BLOCK_VELOCITIES))
 #: Keys every FetchBlockConstruction observation has (``block_mask`` is optional).
 REQUIRED_KEYS = ("observation", "achieved_goal", "desired_goal")
 MASK_KEY = "block_mask"
@@ -184,6 +186,10 @@ class BlockGraph(nn.Module):
     :param action_dim: if > 0, :meth:`forward` expects an action and appends it to every node
     :param normalize: standardise the node features with running statistics (off: Table 2's
         "Input normalization: None")
+    :param ignore_velocities: zero the velocity channels (:data:`VELOCITY_CHANNELS`) of every
+        node, so that the network sees positions only.  For imitation: the velocities carry
+        the previous action, which a student imitating a smooth teacher learns to copy instead
+        of reading the positions (and which stops it where it stands still); off by default
 
     Shapes:
         - **input:** a dict of float tensors ``observation (B, 10 + 15 M)``,
@@ -193,12 +199,25 @@ class BlockGraph(nn.Module):
           nodes, or ``None`` when the observations are not padded (every node is real)
     """
 
-    def __init__(self, observation_space: spaces.Space, action_dim: int = 0, normalize: bool = False) -> None:
+    keep: Tensor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_dim: int = 0,
+        normalize: bool = False,
+        ignore_velocities: bool = False,
+    ) -> None:
         super().__init__()
         self.n_slots, self.padded = block_slots(observation_space)
         self.action_dim = int(action_dim)
         self.node_dim = NODE_DIM + self.action_dim
         self.normalizer = RunningNormalizer(NODE_DIM) if normalize else None
+        self.ignore_velocities = bool(ignore_velocities)
+        keep = torch.ones(NODE_DIM)
+        keep[list(VELOCITY_CHANNELS)] = 0.0
+        # not saved: a state dict is the same with and without the option
+        self.register_buffer("keep", keep, persistent=False)
 
     def forward(self, obs: Mapping[str, Tensor], action: Optional[Tensor] = None) -> Tuple[Tensor, Optional[Tensor]]:
         """:param obs: observation batch (see the class docstring)
@@ -213,6 +232,8 @@ class BlockGraph(nn.Module):
             state[:, ROBOT_DIM:].reshape(batch, m, BLOCK_DIM),
             obs["desired_goal"][:, : GOAL_DIM * m].reshape(batch, m, GOAL_DIM),
         ]
+        if self.ignore_velocities:
+            parts = [torch.cat(parts, dim=-1) * self.keep.to(state.dtype)]
         if self.normalizer is not None:
             parts = [self.normalizer(torch.cat(parts, dim=-1), mask)]
         if self.action_dim:
@@ -226,7 +247,8 @@ class BlockGraph(nn.Module):
         return nodes, mask
 
     def extra_repr(self) -> str:
-        return f"n_slots={self.n_slots}, padded={self.padded}, node_dim={self.node_dim}"
+        velocities = ", ignore_velocities=True" if self.ignore_velocities else ""
+        return f"n_slots={self.n_slots}, padded={self.padded}, node_dim={self.node_dim}{velocities}"
 
 
 _EDGE_CACHE: Dict[Tuple[int, int, str], Tensor] = {}

@@ -48,8 +48,9 @@ from sb3_blocks.models.registry import BACKEND_CLASSES, NETWORK_CLASSES, NETWORK
 #: Keys of a graph-network setting (``critic_graph_kwargs``, and the entries of
 #: ``features_extractor_kwargs`` that the critics copy): those of every core
 #: (:data:`~sb3_blocks.models.registry.NETWORK_KEYWORDS`, read from the network classes) and
-#: ``normalize_input``, the node normaliser of the BlockGraph in front of the network.
-GRAPH_KWARGS = (*NETWORK_KEYWORDS, "normalize_input")
+#: ``normalize_input``, the node normaliser of the BlockGraph in front of the network, and
+#: ``ignore_velocities``, its zeroing of the velocity channels.
+GRAPH_KWARGS = (*NETWORK_KEYWORDS, "normalize_input", "ignore_velocities")
 
 
 class GraphQNetwork(nn.Module):
@@ -112,7 +113,8 @@ class GraphContinuousCritic(BaseModel):
     :param share_features_extractor: must be False: the action enters the graph, so there
         are no action-free features to share with the actor
     :param graph_kwargs: keyword arguments of the graph networks (see :data:`GRAPH_KWARGS`;
-        ``normalize_input`` goes to the critics' :class:`~sb3_blocks.models.graph.BlockGraph`)
+        ``normalize_input`` and ``ignore_velocities`` go to the critics'
+        :class:`~sb3_blocks.models.graph.BlockGraph`)
     :param fuse_critics: run the critics as one batched network with stacked (independent)
         weights; only with the dense backend, ignored with ``backend="pyg"``
     :param n_outputs: values per critic (1: a Q value; ``n_quantiles`` for TQC's critics)
@@ -145,7 +147,10 @@ class GraphContinuousCritic(BaseModel):
         super().__init__(observation_space, action_space, features_extractor=None, normalize_images=normalize_images)
         self.graph_kwargs = dict(graph_kwargs or {})
         normalize = bool(self.graph_kwargs.pop("normalize_input", False))
-        self.graph = BlockGraph(observation_space, get_action_dim(action_space), normalize=normalize)
+        velocities = bool(self.graph_kwargs.pop("ignore_velocities", False))
+        self.graph = BlockGraph(
+            observation_space, get_action_dim(action_space), normalize=normalize, ignore_velocities=velocities
+        )
         self.share_features_extractor = False
         self.n_critics = int(n_critics)
         self.fused = bool(fuse_critics) and self.graph_kwargs.get("backend", "dense") == "dense"
@@ -363,8 +368,9 @@ class GraphSACPolicy(GraphPolicyOptions, SACPolicy):
     ``n_rounds``, ``heads``, ``concat``, ``shared_rounds``, ``layer_norm``, ``pooling``,
     ``activation_fn``, ``negative_slope``, ``backend``, and ``network`` with its own
     arguments: ``"gatv2"`` (default), ``"deepset"``, ``"mhsa"``, ``"graph_network"`` or
-    ``"mlp"``, see :mod:`sb3_blocks.models.relational`, and ``normalize_input``, the running
-    standardisation of the nodes); the critics use the same unless
+    ``"mlp"``, see :mod:`sb3_blocks.models.relational`, ``normalize_input``, the running
+    standardisation of the nodes, and ``ignore_velocities``, which zeroes their velocity
+    channels); the critics use the same unless
     ``critic_graph_kwargs`` is given, e.g.
     ``policy_kwargs=dict(features_extractor_kwargs=dict(network="deepset"))``.
 

@@ -16,16 +16,20 @@ STILL = np.zeros(4, dtype=np.float32)  # an agent that never moves: the reward n
 SIMPLE2 = env_id(2, reward_type="Incremental", stack_only=True, simple_case=True)  # block 0 starts at its goal
 
 
-def test_a_stalled_guided_episode_is_taken_over_after_stall_steps():
+@pytest.mark.parametrize("funnel", [False, True], ids=["script", "funnel script"])
+def test_a_stalled_guided_episode_is_taken_over_after_stall_steps(funnel):
     """The first step sets the best reward; ``stall_steps`` more without a better one and the
-    script acts from the next step on, reporting the action that reached the env."""
+    script (its teaching version with ``funnel``) acts from the next step on, reporting the
+    action that reached the env."""
     inner = Recorder(gym.make(E3))
-    env = ScriptedTakeover(inner, probability=1.0, stall_steps=7, noise=0.0)
-    quiet = PickAndPlaceScript(table_height=env.unwrapped.height_offset)
+    env = ScriptedTakeover(inner, probability=1.0, stall_steps=7, noise=0.0, funnel=funnel)
+    quiet = PickAndPlaceScript(table_height=env.unwrapped.height_offset, funnel=funnel)
+    other = PickAndPlaceScript(table_height=env.unwrapped.height_offset, funnel=not funnel)
     obs, _ = env.reset(seed=0)
-    scripted = []
+    scripted, differs = [], False
     for _ in range(30):
         expected = quiet(obs)
+        differs = differs or (env.active and not np.allclose(other(obs), expected))
         obs, _, _, _, info = env.step(STILL)
         scripted.append(bool(info.get("scripted")))
         if info.get("scripted"):
@@ -36,6 +40,7 @@ def test_a_stalled_guided_episode_is_taken_over_after_stall_steps():
             np.testing.assert_array_equal(inner.actions[-1], STILL)
     assert scripted.index(True) == 8, "steps 1..8 are the agent's (best at step 1, 7 steps without better)"
     assert all(scripted[8:]), "once taken over, the script acts to the episode's end"
+    assert differs, "the other version of the script would have acted alike"
 
 
 def test_probability_zero_never_takes_over_and_changes_nothing():

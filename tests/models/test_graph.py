@@ -90,6 +90,31 @@ def test_nodes_with_action_and_mask():
         graph(_obs_tensors(obs))
 
 
+def test_ignore_velocities_zeroes_exactly_the_velocity_channels_and_keeps_the_state_dict():
+    """Robot channels 5-9 (gripper and finger velocities) and block channels 9-14 (linear and
+    angular velocities) are zeroed, the rest kept; with the normaliser too; no new weights."""
+    from sb3_blocks.models.graph import VELOCITY_CHANNELS
+
+    env = FetchBlockConstructionEnv(n_blocks=3)
+    obs, _ = env.reset(seed=1)
+    for _ in range(3):
+        obs, *_ = env.step(np.array([1.0, -1.0, 0.5, -1.0]))  # moving: velocities are non-zero
+    batch = _obs_tensors(obs)
+    plain, _ = BlockGraph(env.observation_space)(batch)
+    blind = BlockGraph(env.observation_space, ignore_velocities=True)
+    nodes, _ = blind(batch)
+    assert VELOCITY_CHANNELS == (5, 6, 7, 8, 9, 19, 20, 21, 22, 23, 24)
+    velocity = torch.zeros(28, dtype=torch.bool)
+    velocity[list(VELOCITY_CHANNELS)] = True
+    assert plain[..., velocity].abs().amax() > 1e-3, "the env must move for the test to mean anything"
+    assert torch.equal(nodes[..., velocity], torch.zeros_like(nodes[..., velocity]))
+    assert torch.equal(nodes[..., ~velocity], plain[..., ~velocity])
+    normalized = BlockGraph(env.observation_space, normalize=True, ignore_velocities=True).eval()
+    assert torch.equal(normalized(batch)[0][..., velocity], torch.zeros_like(nodes[..., velocity]))
+    assert blind.state_dict().keys() == BlockGraph(env.observation_space).state_dict().keys()
+    assert "ignore_velocities=True" in repr(blind)
+
+
 # ---------------------------------------------------------------------------- edges
 # ---------------------------------------------------------------------------- normalisation
 def test_running_normalizer_statistics_equal_those_of_all_rows_seen():

@@ -311,6 +311,30 @@ def test_residual_reaches_the_critics_and_survives_save_and_load(tmp_path):
     assert not np.array_equal(plain.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
+def test_ignore_velocities_reaches_actor_and_critics_and_survives_save_and_load(tmp_path):
+    """A policy built with ``ignore_velocities`` acts and rates alike whatever the velocities,
+    after training and after load; the weights of one without it fit (``-i``)."""
+    kwargs = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], ignore_velocities=True))
+    model = _her_model(policy_kwargs=kwargs)
+    graphs = [model.actor.features_extractor.graph, model.critic.graph, model.critic_target.graph]
+    assert [graph.ignore_velocities for graph in graphs] == [True, True, True]
+    model.learn(120)
+    model.save(tmp_path / "blind.zip")
+    loaded = SAC.load(tmp_path / "blind.zip", env=model.get_env(), device="cpu")
+    obs, _ = FetchBlockConstructionEnv(n_blocks=2).reset(seed=3)
+    moving = {key: value.copy() for key, value in obs.items()}
+    moving["observation"][[5, 6, 7, 8, 9, 19, 20, 21, 34, 35, 36]] += 0.5  # robot, block 0 and block 1 velocities
+    actions = [m.predict(o, deterministic=True)[0] for m in (model, loaded) for o in (obs, moving)]
+    assert all(np.array_equal(actions[0], action) for action in actions[1:])
+    tensors = [loaded.policy.obs_to_tensor(o)[0] for o in (obs, moving)]
+    action = torch.as_tensor(actions[0])[None]
+    q_still, q_moving = (loaded.critic(t, action)[0] for t in tensors)
+    assert torch.equal(q_still, q_moving)
+    plain = _her_model(policy_kwargs=TINY)
+    plain.policy.load_state_dict(model.policy.state_dict(), strict=True)
+    assert not np.array_equal(plain.predict(moving, deterministic=True)[0], plain.predict(obs, deterministic=True)[0])
+
+
 def test_a_model_without_residual_goes_on_with_gated_residual_rounds_unchanged():
     from sb3_blocks.training.warm_start import transfer_state
 
