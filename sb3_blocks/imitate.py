@@ -1,0 +1,171 @@
+"""Clone the pick-and-place script into a new GraphSAC model: ``python -m sb3_blocks.imitate``.
+
+Runs the script (its teaching version, ``funnel=True``) with motion noise for ``--episodes``
+episodes of ``--env`` (reset seeds ``--seed``, ``--seed + 1``, ...), labels every visited
+state with the noiseless script's action, and fits a fresh GraphSAC actor to the labels for
+``--updates`` steps (:mod:`sb3_blocks.training.imitation`).  Every ``--eval-every`` steps
+the actor's success on ``--eval-episodes`` fresh episodes (deterministic actions, reset seeds
+``--eval-seed``, ...) is printed.  The model is written to ``--output`` (never overwritten),
+with ``OUTPUT.json`` beside it (the arguments, the KL records and the evaluations).  Its
+critics are untrained: ``python -m sb3_blocks.train -i OUTPUT ...`` with the same
+``policy_kwargs`` continues it with SAC (e.g. with ``teacher:script:funnel`` to hold the actor
+near the script while the critics learn).  Example (3-block towers, ~15 minutes on one core)::
+
+    E3=FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
+    python -m sb3_blocks.imitate --env $E3 --env-kwargs max_blocks:3 --episodes 3000 \\
+        --updates 40000 --output clone.zip
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import List, Optional
+
+#: The default network: README's 3-block model's (64 wide, residual rounds, input
+#: normalisation), blind to the velocities (a student otherwise copies the previous action).
+POLICY_KWARGS = (
+    "dict(net_arch=[64, 64, 64], features_extractor_kwargs=dict(normalize_input=True, residual=True, "
+    "ignore_velocities=True))"
+)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_blocks.imitate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--env", required=True, help="a FetchBlockConstruction env id (Dictstate observations)")
+    p.add_argument("--env-kwargs", nargs="*", default=[], help="the env's arguments, key:value (e.g. max_blocks:3)")
+    p.add_argument("--episodes", type=int, default=1000, help="scripted episodes to learn from (default 1000)")
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.3,
+        help="the largest spread of the script's motion noise; each episode's is drawn in [0, NOISE] (default 0.3)",
+    )
+    p.add_argument("--teacher", default="script:funnel", help="script:funnel (default) or script: which labels")
+    p.add_argument("--updates", type=int, default=30000, help="actor updates (default 30000)")
+    p.add_argument("--batch-size", type=int, default=256, help="states per update (default 256)")
+    p.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's learning rate (default 1e-3)")
+    p.add_argument(
+        "--policy-kwargs", default=POLICY_KWARGS, help=f"the GraphSAC policy_kwargs (default {POLICY_KWARGS})"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="first reset seed of the scripted episodes, and the model's seed"
+    )
+    p.add_argument("--eval-every", type=int, default=5000, help="updates between evaluations (default 5000)")
+    p.add_argument("--eval-episodes", type=int, default=20, help="fresh episodes per evaluation (default 20; 0: none)")
+    p.add_argument("--eval-seed", type=int, default=1_000_000, help="first reset seed of the evaluations")
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--output", required=True, help="the model zip to write (must not exist)")
+    return p
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = parser().parse_args(argv)
+    import gymnasium as gym
+    from stable_baselines3.common.buffers import DictReplayBuffer
+
+    import sb3_blocks  # noqa: F401  (registers the envs)
+    from sb3_blocks.envs.registration import check_env_id
+    from sb3_blocks.evaluation.suite import EvaluationError
+    from sb3_blocks.models import GraphSAC, GraphSACPolicy
+    from sb3_blocks.models.teacher import SCRIPT_TEACHERS
+    from sb3_blocks.training.averaging import save_model, success_scorer, zip_path
+    from sb3_blocks.training.config import ConfigError, evaluate_string, parse_overrides
+    from sb3_blocks.training.imitation import clone_script, collect_script_states, script_labels
+
+    def fail(message: str) -> int:
+        print(f"sb3_blocks.imitate: error: {message}", file=sys.stderr)
+        return 2
+
+    output = zip_path(args.output)
+    record = output.with_suffix(".json")
+    for path in (output, record):
+        if path.exists():
+            return fail(f"{path} exists; give another --output or remove it")
+    if args.teacher not in SCRIPT_TEACHERS:
+        return fail(f"--teacher must be one of {', '.join(sorted(SCRIPT_TEACHERS))}, got {args.teacher!r}")
+    for flag, value in (("--updates", args.updates), ("--eval-every", args.eval_every)):
+        if value < 1:
+            return fail(f"{flag} must be >= 1, got {value}")
+    if args.eval_episodes < 0:
+        return fail(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    try:
+        check_env_id(args.env)
+        env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
+        policy_kwargs = evaluate_string(args.policy_kwargs)
+        if not isinstance(policy_kwargs, dict):
+            raise ConfigError(f"--policy-kwargs must be a dict, got {args.policy_kwargs!r}")
+        env = gym.make(args.env, **env_kwargs)
+        model = GraphSAC(
+            GraphSACPolicy,
+            env,
+            policy_kwargs=policy_kwargs,
+            learning_rate=args.learning_rate,
+            replay_buffer_class=DictReplayBuffer,
+            buffer_size=1,
+            seed=args.seed,
+            device=args.device,
+        )
+        score = success_scorer(args.env, args.eval_episodes, args.eval_seed, env_kwargs) if args.eval_episodes else None
+        start = time.time()
+        states, solved = collect_script_states(
+            env, args.episodes, args.noise, args.seed, funnel=args.teacher == "script:funnel"
+        )
+        size = len(states["observation"])
+        print(
+            f"[sb3_blocks.imitate] {args.episodes} scripted episodes, {size} states, the noisy script solved "
+            f"{solved:.3f} ({time.time() - start:.0f}s)",
+            flush=True,
+        )
+        labels = script_labels(states, args.teacher)
+        records, evaluations = [], []
+        done = 0
+        while done < args.updates:
+            steps = min(args.eval_every, args.updates - done)
+            segment = clone_script(
+                model,
+                states,
+                labels,
+                steps,
+                args.batch_size,
+                seed=args.seed + done,
+                on_log=lambda step, kl: print(
+                    f"[sb3_blocks.imitate] update {done + step}: KL {kl:.3f} ({time.time() - start:.0f}s)", flush=True
+                ),
+            )
+            records += [(done + step, kl) for step, kl in segment]
+            done += steps
+            if score is not None:
+                success = score(model)
+                evaluations.append((done, success))
+                print(
+                    f"[sb3_blocks.imitate] update {done}: success {success:.3f} of {args.eval_episodes} fresh episodes",
+                    flush=True,
+                )
+    except (ConfigError, EvaluationError, ValueError) as error:
+        return fail(str(error))
+    save_model(model, output)
+    record.write_text(
+        json.dumps(
+            {
+                "args": vars(args),
+                "states": size,
+                "script_success": solved,
+                "kl": records,
+                "evaluations": evaluations,
+                "eval_seed": args.eval_seed,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    print(f"[sb3_blocks.imitate] {output} ({record})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,158 @@
+r"""Clone the pick-and-place script into a policy: behaviour cloning on noise-injected rollouts.
+
+The script of :mod:`sb3_blocks.envs.scripted` builds 3-block towers in ~0.96 of fresh starts;
+a network taught it online, on its own few states (``teacher: script``, DAgger), learns the
+layouts it has seen and nothing else (BENCHMARKS.md, forty-ninth session).  Here the states
+come from the script instead, in many episodes: each episode :math:`e` is driven by the
+script with motion noise of a spread :math:`\sigma_e` drawn uniformly in
+``[0, noise]`` (so that the data hold the states off the script's path and the way back to
+it: DART, Laskey et al. 2017), and every visited state :math:`s` is labelled with the
+noiseless script's action.  The actor then fits the labels by the teacher term of
+:mod:`sb3_blocks.models.teacher` (the KL from a narrow Gaussian around each label to the
+actor's Gaussian, which sets the actor's spread too):
+
+.. math::
+
+    L = \frac{1}{B} \sum_b \mathrm{KL}\big(\mathcal N(\operatorname{artanh}
+        \operatorname{clip}(a_{\text{script}}(s_b), -c, c), \sigma) \,\|\,
+        \mathcal N(\mu(s_b), \sigma(s_b))\big)
+
+on batches of ``batch_size`` states drawn uniformly, with the actor's own optimizer.  The
+critics and the entropy coefficient are left as they are: a run started from the result
+(``python -m sb3_blocks.train -i``) trains them, and the actor can be held near the script by
+``teacher: script:funnel`` meanwhile.
+
+:func:`collect_script_states` gathers the states, :func:`script_labels` labels them,
+:func:`clone_script` fits an actor; ``python -m sb3_blocks.imitate`` does the three for a new
+model (:mod:`sb3_blocks.imitate`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Dict, List, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from sb3_blocks.envs.scripted import PickAndPlaceScript
+from sb3_blocks.models.teacher import FUNNEL_SCRIPT_TEACHER, ScriptTeacherTerm, gaussian_kl
+
+#: The default for how much motion noise the rollouts get: the spread of each episode's is
+#: drawn uniformly in ``[0, NOISE]`` (0.3: the noisiest episodes fail half their towers).
+NOISE = 0.3
+
+
+def collect_script_states(
+    env: gym.Env, episodes: int, noise: float = NOISE, seed: int = 0, funnel: bool = True
+) -> Tuple[Dict[str, np.ndarray], float]:
+    """The states the script visits in ``episodes`` episodes of ``env`` (each to its end).
+
+    Episode ``k`` starts from ``env.reset(seed=seed + k)`` and the script acts with motion noise
+    of a spread drawn uniformly in ``[0, noise]`` (its own seed ``seed + k``).
+
+    :param env: a FetchBlockConstruction env with the Dictstate layout, with its time limit
+    :param episodes: how many episodes (>= 1)
+    :param noise: the largest spread of the motion noise (>= 0)
+    :param seed: the first reset seed
+    :param funnel: drive with the script's teaching version (``PickAndPlaceScript(funnel=True)``)
+    :return: ``(observations, success)``: each observation key's states stacked ``(S, ...)``
+        as float32, in the order visited, and the share of the episodes solved at their end
+    :raises ValueError: for ``episodes < 1`` or a negative ``noise``
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if not noise >= 0:
+        raise ValueError(f"noise must be >= 0 (the largest spread of the script's motion noise), got {noise!r}")
+    table = float(getattr(env.unwrapped, "height_offset", PickAndPlaceScript().table_height))
+    spreads = np.random.default_rng(seed).uniform(0.0, noise, episodes)
+    states: Dict[str, List[np.ndarray]] = {}
+    solved = 0
+    for k in range(episodes):
+        script = PickAndPlaceScript(noise=float(spreads[k]), seed=seed + k, table_height=table, funnel=funnel)
+        obs, _ = env.reset(seed=seed + k)
+        done, info = False, {}
+        while not done:
+            for key, value in obs.items():
+                states.setdefault(key, []).append(np.asarray(value, dtype=np.float32))
+            obs, _, terminated, truncated, info = env.step(script(obs))
+            done = terminated or truncated
+        solved += bool(info.get("is_success", False))
+    return {key: np.stack(values) for key, values in states.items()}, solved / episodes
+
+
+def script_labels(
+    observations: Dict[str, np.ndarray], teacher: str = FUNNEL_SCRIPT_TEACHER, chunk: int = 4096
+) -> Tuple[Tensor, Tensor]:
+    """The script teacher's Gaussian ``(mean, log_std)``, each ``(S, 4)``, on stacked states
+    (:meth:`~sb3_blocks.models.teacher.ScriptTeacherTerm.gaussian`, ``chunk`` states at a time).
+
+    :param observations: as :func:`collect_script_states` returns them
+    :param teacher: ``"script:funnel"`` (the default) or ``"script"``
+    """
+    term = ScriptTeacherTerm(1.0, name=teacher)
+    size = len(next(iter(observations.values())))
+    means, log_stds = [], []
+    for start in range(0, size, chunk):
+        batch = {key: torch.as_tensor(value[start : start + chunk]) for key, value in observations.items()}
+        mean, log_std = term.gaussian(batch)
+        means.append(mean)
+        log_stds.append(log_std)
+    return torch.cat(means), torch.cat(log_stds)
+
+
+def clone_script(
+    model: Any,
+    observations: Dict[str, np.ndarray],
+    labels: Tuple[Tensor, Tensor],
+    updates: int,
+    batch_size: int = 256,
+    seed: int = 0,
+    log_every: int = 500,
+    on_log: Optional[Callable[[int, float], None]] = None,
+) -> List[Tuple[int, float]]:
+    """Fit ``model``'s actor to the labels (the module's loss), ``updates`` Adam steps with its
+    own optimizer; the actor is in training mode meanwhile (its node normaliser, if any,
+    gathers statistics) and in evaluation mode after.
+
+    :param model: a squashed-Gaussian SB3 model (SAC, TQC, GraphSAC) on the states' spaces
+    :param observations: stacked states (:func:`collect_script_states`)
+    :param labels: their teacher Gaussian (:func:`script_labels`)
+    :param updates: number of steps (>= 1)
+    :param batch_size: states per step, drawn uniformly with replacement
+    :param seed: seed of the draws
+    :param log_every: every this many steps the step's KL is recorded (and ``on_log`` called)
+    :param on_log: called with ``(step, kl)`` at each record
+    :return: the records ``[(step, kl), ...]``
+    :raises ValueError: for ``updates`` or ``batch_size`` < 1, or labels of another length
+    """
+    for name, value in (("updates", updates), ("batch_size", batch_size), ("log_every", log_every)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    mean_t, log_std_t = labels
+    size = len(next(iter(observations.values())))
+    if mean_t.shape[0] != size:
+        raise ValueError(f"{mean_t.shape[0]} labels for {size} states")
+    actor, device = model.actor, model.device
+    states = {key: torch.as_tensor(value, device=device) for key, value in observations.items()}
+    mean_t, log_std_t = mean_t.to(device), log_std_t.to(device)
+    rng = np.random.default_rng(seed)
+    records: List[Tuple[int, float]] = []
+    actor.set_training_mode(True)
+    for step in range(1, updates + 1):
+        index = torch.as_tensor(rng.integers(0, size, batch_size), device=device)
+        mean, log_std, _ = actor.get_action_dist_params({key: value[index] for key, value in states.items()})
+        loss = gaussian_kl(mean_t[index], log_std_t[index], mean, log_std).mean()
+        actor.optimizer.zero_grad()
+        loss.backward()
+        actor.optimizer.step()
+        if step % log_every == 0 or step == updates:
+            records.append((step, float(loss.item())))
+            if on_log is not None:
+                on_log(step, records[-1][1])
+    actor.set_training_mode(False)
+    return records
+
+
+__all__ = ["NOISE", "clone_script", "collect_script_states", "script_labels"]

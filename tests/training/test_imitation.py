@@ -1,0 +1,117 @@
+"""Cloning the pick-and-place script (sb3_blocks.training.imitation, ``python -m sb3_blocks.imitate``)."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from sb3_blocks.envs.scripted import PickAndPlaceScript
+from sb3_blocks.imitate import main
+from sb3_blocks.models import GraphSAC, GraphSACPolicy
+from sb3_blocks.models.teacher import SCRIPT_CLIP, gaussian_kl, script_actions
+from sb3_blocks.training.imitation import clone_script, collect_script_states, script_labels
+from tests.envs.helpers import env_id
+from sb3_blocks.train import main as train
+from tests.models.helpers import TINY, _her_model
+from tests.training.helpers import write_conf
+
+torch.set_num_threads(1)
+
+E2 = env_id(2, reward_type="Incremental", stack_only=True)
+TINY_BLIND = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], ignore_velocities=True))
+
+
+def test_the_states_are_the_noisy_scripts_episodes_in_order():
+    env = gym.make(E2)
+    states, solved = collect_script_states(env, episodes=2, noise=0.2, seed=7)
+    assert set(states) == set(env.observation_space.spaces)
+    assert all(value.dtype == np.float32 and len(value) == 200 for value in states.values())  # 2 x 100 steps
+    first, _ = env.reset(seed=7)
+    np.testing.assert_allclose(states["observation"][0], first["observation"], rtol=1e-6)
+    second, _ = env.reset(seed=8)
+    np.testing.assert_allclose(states["observation"][100], second["observation"], rtol=1e-6)
+    again, solved_again = collect_script_states(gym.make(E2), episodes=2, noise=0.2, seed=7)
+    assert solved == solved_again and all(np.array_equal(states[key], again[key]) for key in states)
+    noiseless, _ = collect_script_states(gym.make(E2), episodes=1, noise=0.0, seed=7)
+    assert not np.array_equal(noiseless["observation"][50], states["observation"][50]), "the noise changed nothing"
+    with pytest.raises(ValueError, match="episodes must be a positive integer, got 0"):
+        collect_script_states(env, episodes=0)
+    with pytest.raises(ValueError, match="noise must be >= 0"):
+        collect_script_states(env, episodes=1, noise=-0.1)
+
+
+def test_the_labels_are_the_noiseless_funnel_scripts_actions():
+    states, _ = collect_script_states(gym.make(E2), episodes=1, noise=0.3, seed=0)
+    mean, log_std = script_labels(states, chunk=33)  # chunks that do not divide the 100 states
+    expected = script_actions(PickAndPlaceScript(funnel=True), {k: torch.as_tensor(v) for k, v in states.items()})
+    torch.testing.assert_close(torch.tanh(mean), expected.clamp(-SCRIPT_CLIP, SCRIPT_CLIP))
+    assert mean.shape == log_std.shape == (100, 4)
+    plain, _ = script_labels(states, "script")
+    assert not torch.allclose(plain, mean), "the two scripts label alike"
+
+
+def test_cloning_pulls_the_actor_to_the_labels_and_checks_its_arguments():
+    env = gym.make(E2)
+    states, _ = collect_script_states(env, episodes=3, seed=0)
+    labels = script_labels(states)
+    model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY_BLIND, learning_rate=3e-3)
+    observations = {key: torch.as_tensor(value) for key, value in states.items()}
+
+    def kl() -> float:
+        with torch.no_grad():
+            mean, log_std, _ = model.actor.get_action_dist_params(observations)
+        return float(gaussian_kl(labels[0], labels[1], mean, log_std).mean())
+
+    def error() -> float:  # of the deterministic action
+        with torch.no_grad():
+            return float((model.actor(observations, deterministic=True) - torch.tanh(labels[0])).abs().mean())
+
+    before, error_before = kl(), error()
+    logged = []
+    records = clone_script(
+        model, states, labels, updates=600, batch_size=64, log_every=200, on_log=lambda *r: logged.append(r)
+    )
+    assert kl() < 0.8 * before and error() < 0.8 * error_before, (before, kl(), error_before, error())
+    assert [step for step, _ in records] == [200, 400, 600] and logged == records
+    assert not model.actor.training, "the actor is left in evaluation mode"
+    with pytest.raises(ValueError, match="updates must be a positive integer, got 0"):
+        clone_script(model, states, labels, updates=0)
+    with pytest.raises(ValueError, match="299 labels for 300 states"):
+        clone_script(model, states, (labels[0][1:], labels[1][1:]), updates=1)
+
+
+def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(tmp_path, capsys):
+    output = tmp_path / "clone.zip"
+    kwargs = (
+        "dict(net_arch=[16], features_extractor_kwargs=dict(embed_dim=16, n_rounds=1, heads=4, ignore_velocities=True))"
+    )
+    args = ["--env", E2, "--episodes", "2", "--updates", "30", "--eval-every", "20", "--eval-episodes", "1"]
+    assert main([*args, "--policy-kwargs", kwargs, "--output", str(output)]) == 0
+    record = json.loads((tmp_path / "clone.json").read_text())
+    assert record["states"] == 200 and [step for step, _ in record["evaluations"]] == [20, 30]
+    assert record["kl"][-1][0] == 30
+    loaded = GraphSAC.load(output, device="cpu")
+    assert loaded.actor.features_extractor.graph.ignore_velocities
+    # a run with the same policy_kwargs starts from it (its actor's weights) and trains on
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=kwargs, n_timesteps=150)
+    assert (
+        train(["-f", str(tmp_path / "logs"), "-conf", str(conf), "--env", E2, "-i", str(output), "--verbose", "0"]) == 0
+    )
+    (run,) = (tmp_path / "logs" / "sac").iterdir()
+    assert yaml.safe_load((run / "config.yml").read_text())["trained_agent"] == str(output)
+    started = GraphSAC.load(run / "model.zip", env=gym.make(E2), device="cpu")
+    assert started.actor.features_extractor.graph.ignore_velocities
+    size = output.stat().st_size
+    assert main([*args, "--policy-kwargs", kwargs, "--output", str(output)]) == 2
+    assert "clone.zip exists; give another --output or remove it" in capsys.readouterr().err
+    assert output.stat().st_size == size
+    assert main([*args, "--teacher", "robot", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "--teacher must be one of script, script:funnel, got 'robot'" in capsys.readouterr().err
+    assert main([*args, "--policy-kwargs", "[16]", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "--policy-kwargs must be a dict, got '[16]'" in capsys.readouterr().err
+    assert not (tmp_path / "other.zip").exists()
