@@ -19,6 +19,7 @@ near the script while the critics learn).  Example (3-block towers, ~15 minutes 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -124,6 +125,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         labels = script_labels(states, args.teacher)
         records, evaluations = [], []
         done = 0
+
+        def report(offset: int, step: int, kl: float) -> None:
+            print(f"[sb3_blocks.imitate] update {offset + step}: KL {kl:.3f} ({time.time() - start:.0f}s)", flush=True)
+
         while done < args.updates:
             steps = min(args.eval_every, args.updates - done)
             segment = clone_script(
@@ -133,9 +138,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 steps,
                 args.batch_size,
                 seed=args.seed + done,
-                on_log=lambda step, kl: print(
-                    f"[sb3_blocks.imitate] update {done + step}: KL {kl:.3f} ({time.time() - start:.0f}s)", flush=True
-                ),
+                on_log=functools.partial(report, done),
             )
             records += [(done + step, kl) for step, kl in segment]
             done += steps

@@ -72,7 +72,7 @@ def collect_script_states(
     for k in range(episodes):
         script = PickAndPlaceScript(noise=float(spreads[k]), seed=seed + k, table_height=table, funnel=funnel)
         obs, _ = env.reset(seed=seed + k)
-        done, info = False, {}
+        done, info = False, {}  # type: Tuple[bool, Dict[str, Any]]
         while not done:
             for key, value in obs.items():
                 states.setdefault(key, []).append(np.asarray(value, dtype=np.float32))

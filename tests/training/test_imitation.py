@@ -14,9 +14,9 @@ from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.imitate import main
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.teacher import SCRIPT_CLIP, gaussian_kl, script_actions
+from sb3_blocks.train import main as train
 from sb3_blocks.training.imitation import clone_script, collect_script_states, script_labels
 from tests.envs.helpers import env_id
-from sb3_blocks.train import main as train
 from tests.models.helpers import TINY, _her_model
 from tests.training.helpers import write_conf
 
