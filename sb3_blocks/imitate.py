@@ -26,11 +26,9 @@ import time
 from typing import List, Optional
 
 #: The default network: README's 3-block model's (64 wide, residual rounds, input
-#: normalisation), blind to the velocities (a student otherwise copies the previous action).
-POLICY_KWARGS = (
-    "dict(net_arch=[64, 64, 64], features_extractor_kwargs=dict(normalize_input=True, residual=True, "
-    "ignore_velocities=True))"
-)
+#: normalisation).  The same blind to the velocities (``ignore_velocities=True``) cloned worse
+#: (BENCHMARKS.md, forty-ninth session).
+POLICY_KWARGS = "dict(net_arch=[64, 64, 64], features_extractor_kwargs=dict(normalize_input=True, residual=True))"
 
 
 def parser() -> argparse.ArgumentParser:
