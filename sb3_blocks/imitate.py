@@ -5,7 +5,8 @@ episodes of ``--env`` (reset seeds ``--seed``, ``--seed + 1``, ...), labels ever
 state with the noiseless script's action, and fits a fresh GraphSAC actor to the labels for
 ``--updates`` steps (:mod:`sb3_blocks.training.imitation`).  Every ``--eval-every`` steps
 the actor's success on ``--eval-episodes`` fresh episodes (deterministic actions, reset seeds
-``--eval-seed``, ...) is printed.  The model is written to ``--output`` (never overwritten),
+``--eval-seed``, ...; the env with ``--eval-env-kwargs``, by default ``--env-kwargs``) is
+printed.  The model is written to ``--output`` (never overwritten),
 with ``OUTPUT.json`` beside it (the arguments, the KL records and the evaluations).  Its
 critics are untrained: ``python -m sb3_blocks.train -i OUTPUT ...`` with the same
 ``policy_kwargs`` continues it with SAC (e.g. with ``teacher:script:funnel`` to hold the actor
@@ -57,6 +58,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int, default=5000, help="updates between evaluations (default 5000)")
     p.add_argument("--eval-episodes", type=int, default=20, help="fresh episodes per evaluation (default 20; 0: none)")
     p.add_argument("--eval-seed", type=int, default=1_000_000, help="first reset seed of the evaluations")
+    p.add_argument(
+        "--eval-env-kwargs",
+        nargs="*",
+        default=None,
+        help="the evaluation env's arguments, key:value (default: --env-kwargs), e.g. to evaluate on standard "
+        "starts a clone of rollouts from p_start_crowded:0.5",
+    )
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--output", required=True, help="the model zip to write (must not exist)")
     return p
@@ -109,7 +117,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             seed=args.seed,
             device=args.device,
         )
-        score = success_scorer(args.env, args.eval_episodes, args.eval_seed, env_kwargs) if args.eval_episodes else None
+        eval_kwargs = env_kwargs if args.eval_env_kwargs is None else parse_overrides(args.eval_env_kwargs, "env kwarg")
+        score = (
+            success_scorer(args.env, args.eval_episodes, args.eval_seed, eval_kwargs) if args.eval_episodes else None
+        )
         start = time.time()
         states, solved = collect_script_states(
             env, args.episodes, args.noise, args.seed, funnel=args.teacher == "script:funnel"

@@ -114,4 +114,6 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
     assert "--teacher must be one of script, script:funnel, got 'robot'" in capsys.readouterr().err
     assert main([*args, "--policy-kwargs", "[16]", "--output", str(tmp_path / "other.zip")]) == 2
     assert "--policy-kwargs must be a dict, got '[16]'" in capsys.readouterr().err
+    assert main([*args, "--eval-env-kwargs", "crowded", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "env kwarg override 'crowded' must look like key:value" in capsys.readouterr().err
     assert not (tmp_path / "other.zip").exists()
