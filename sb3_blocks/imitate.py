@@ -10,7 +10,10 @@ printed.  The model is written to ``--output`` (never overwritten),
 with ``OUTPUT.json`` beside it (the arguments, the KL records and the evaluations).  Its
 critics are untrained: ``python -m sb3_blocks.train -i OUTPUT ...`` with the same
 ``policy_kwargs`` continues it with SAC (e.g. with ``teacher:script:funnel`` to hold the actor
-near the script while the critics learn).  Example (3-block towers, ~15 minutes on one core)::
+near the script while the critics learn).  With ``--dagger-rounds R`` the fit is followed
+by R DAgger rounds: ``--dagger-episodes`` episodes of the actor's own samples (reset seeds
+after the script's), labelled by the script, join the states, and the actor is fitted on all
+of them for ``--dagger-updates`` more updates.  Example (3-block towers, ~15 minutes on one core)::
 
     E3=FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     python -m sb3_blocks.imitate --env $E3 --env-kwargs max_blocks:3 --episodes 3000 \\
@@ -24,7 +27,7 @@ import functools
 import json
 import sys
 import time
-from typing import List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 #: The default network: README's 3-block model's (64 wide, residual rounds, input
 #: normalisation).  The same blind to the velocities (``ignore_velocities=True``) cloned worse
@@ -55,6 +58,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seed", type=int, default=0, help="first reset seed of the scripted episodes, and the model's seed"
     )
+    p.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=0,
+        help="DAgger rounds after the first fit: the actor's own episodes, labelled by the script, join the states "
+        "and the actor is fitted again (default 0: none)",
+    )
+    p.add_argument("--dagger-episodes", type=int, default=500, help="the actor's episodes per round (default 500)")
+    p.add_argument("--dagger-updates", type=int, default=10000, help="updates after each round (default 10000)")
     p.add_argument("--eval-every", type=int, default=5000, help="updates between evaluations (default 5000)")
     p.add_argument("--eval-episodes", type=int, default=20, help="fresh episodes per evaluation (default 20; 0: none)")
     p.add_argument("--eval-seed", type=int, default=1_000_000, help="first reset seed of the evaluations")
@@ -73,6 +85,8 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     args = parser().parse_args(argv)
     import gymnasium as gym
+    import numpy as np
+    import torch
     from stable_baselines3.common.buffers import DictReplayBuffer
 
     import sb3_blocks  # noqa: F401  (registers the envs)
@@ -82,7 +96,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from sb3_blocks.models.teacher import SCRIPT_TEACHERS
     from sb3_blocks.training.averaging import save_model, success_scorer, zip_path
     from sb3_blocks.training.config import ConfigError, evaluate_string, parse_overrides
-    from sb3_blocks.training.imitation import clone_script, collect_script_states, script_labels
+    from sb3_blocks.training.imitation import clone_script, collect_policy_states, collect_script_states, script_labels
 
     def fail(message: str) -> int:
         print(f"sb3_blocks.imitate: error: {message}", file=sys.stderr)
@@ -95,9 +109,16 @@ def main(argv: Optional[List[str]] = None) -> int:
             return fail(f"{path} exists; give another --output or remove it")
     if args.teacher not in SCRIPT_TEACHERS:
         return fail(f"--teacher must be one of {', '.join(sorted(SCRIPT_TEACHERS))}, got {args.teacher!r}")
-    for flag, value in (("--updates", args.updates), ("--eval-every", args.eval_every)):
+    for flag, value in (
+        ("--updates", args.updates),
+        ("--eval-every", args.eval_every),
+        ("--dagger-episodes", args.dagger_episodes),
+        ("--dagger-updates", args.dagger_updates),
+    ):
         if value < 1:
             return fail(f"{flag} must be >= 1, got {value}")
+    if args.dagger_rounds < 0:
+        return fail(f"--dagger-rounds must be >= 0, got {args.dagger_rounds}")
     if args.eval_episodes < 0:
         return fail(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     try:
@@ -132,32 +153,55 @@ def main(argv: Optional[List[str]] = None) -> int:
             flush=True,
         )
         labels = script_labels(states, args.teacher)
-        records, evaluations = [], []
+        records: List[Tuple[int, float]] = []
+        evaluations: List[Tuple[int, float]] = []
+        rounds: List[Dict[str, Any]] = []
         done = 0
 
         def report(offset: int, step: int, kl: float) -> None:
             print(f"[sb3_blocks.imitate] update {offset + step}: KL {kl:.3f} ({time.time() - start:.0f}s)", flush=True)
 
-        while done < args.updates:
-            steps = min(args.eval_every, args.updates - done)
-            segment = clone_script(
-                model,
-                states,
-                labels,
-                steps,
-                args.batch_size,
-                seed=args.seed + done,
-                on_log=functools.partial(report, done),
-            )
-            records += [(done + step, kl) for step, kl in segment]
-            done += steps
-            if score is not None:
-                success = score(model)
-                evaluations.append((done, success))
-                print(
-                    f"[sb3_blocks.imitate] update {done}: success {success:.3f} of {args.eval_episodes} fresh episodes",
-                    flush=True,
+        def fit(updates: int) -> None:
+            nonlocal done
+            end = done + updates
+            while done < end:
+                steps = min(args.eval_every, end - done)
+                segment = clone_script(
+                    model,
+                    states,
+                    labels,
+                    steps,
+                    args.batch_size,
+                    seed=args.seed + done,
+                    on_log=functools.partial(report, done),
                 )
+                records.extend((done + step, kl) for step, kl in segment)
+                done += steps
+                if score is not None:
+                    success = score(model)
+                    evaluations.append((done, success))
+                    print(
+                        f"[sb3_blocks.imitate] update {done}: success {success:.3f} of {args.eval_episodes} "
+                        "fresh episodes",
+                        flush=True,
+                    )
+
+        fit(args.updates)
+        for round_ in range(1, args.dagger_rounds + 1):
+            own, own_success = collect_policy_states(
+                env, model, args.dagger_episodes, seed=args.seed + args.episodes + (round_ - 1) * args.dagger_episodes
+            )
+            own_labels = script_labels(own, args.teacher)
+            states = {key: np.concatenate([states[key], own[key]]) for key in states}
+            labels = (torch.cat([labels[0], own_labels[0]]), torch.cat([labels[1], own_labels[1]]))
+            size = len(states["observation"])
+            rounds.append({"round": round_, "policy_success": own_success, "states": size, "at_update": done})
+            print(
+                f"[sb3_blocks.imitate] DAgger round {round_}: {args.dagger_episodes} episodes of the actor's samples "
+                f"(solved {own_success:.3f}), {size} states in all",
+                flush=True,
+            )
+            fit(args.dagger_updates)
     except (ConfigError, EvaluationError, ValueError) as error:
         return fail(str(error))
     save_model(model, output)
@@ -169,6 +213,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 "script_success": solved,
                 "kl": records,
                 "evaluations": evaluations,
+                "dagger_rounds": rounds,
                 "eval_seed": args.eval_seed,
             },
             indent=2,

@@ -24,7 +24,10 @@ critics and the entropy coefficient are left as they are: a run started from the
 
 :func:`collect_script_states` gathers the states, :func:`script_labels` labels them,
 :func:`clone_script` fits an actor; ``python -m sb3_blocks.imitate`` does the three for a new
-model (:mod:`sb3_blocks.imitate`).
+model (:mod:`sb3_blocks.imitate`).  DAgger's rounds (Ross et al. 2011) follow with
+:func:`collect_policy_states`: the fitted actor's own episodes, labelled by the script and
+added to the states, and the actor fitted on all of them again (``--dagger-rounds``): the
+states where the learner goes wrong, which the script's own episodes seldom visit.
 """
 
 from __future__ import annotations
@@ -44,42 +47,77 @@ from sb3_blocks.models.teacher import FUNNEL_SCRIPT_TEACHER, ScriptTeacherTerm, 
 NOISE = 0.3
 
 
-def collect_script_states(
-    env: gym.Env, episodes: int, noise: float = NOISE, seed: int = 0, funnel: bool = True
-) -> Tuple[Dict[str, np.ndarray], float]:
-    """The states the script visits in ``episodes`` episodes of ``env`` (each to its end).
-
-    Episode ``k`` starts from ``env.reset(seed=seed + k)`` and the script acts with motion noise
-    of a spread drawn uniformly in ``[0, noise]`` (its own seed ``seed + k``).
-
-    :param env: a FetchBlockConstruction env with the Dictstate layout, with its time limit
-    :param episodes: how many episodes (>= 1)
-    :param noise: the largest spread of the motion noise (>= 0)
-    :param seed: the first reset seed
-    :param funnel: drive with the script's teaching version (``PickAndPlaceScript(funnel=True)``)
-    :return: ``(observations, success)``: each observation key's states stacked ``(S, ...)``
-        as float32, in the order visited, and the share of the episodes solved at their end
-    :raises ValueError: for ``episodes < 1`` or a negative ``noise``
-    """
+def _check_episodes(episodes: Any) -> None:
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    if not noise >= 0:
-        raise ValueError(f"noise must be >= 0 (the largest spread of the script's motion noise), got {noise!r}")
-    table = float(getattr(env.unwrapped, "height_offset", PickAndPlaceScript().table_height))
-    spreads = np.random.default_rng(seed).uniform(0.0, noise, episodes)
+
+
+def collect_states(
+    env: gym.Env,
+    actor_for: Callable[[int], Callable[[Dict[str, np.ndarray]], np.ndarray]],
+    episodes: int,
+    seed: int = 0,
+) -> Tuple[Dict[str, np.ndarray], float]:
+    """The states visited in ``episodes`` episodes of ``env`` (each to its end): episode ``k``
+    starts from ``env.reset(seed=seed + k)`` and ``actor_for(k)`` acts in it.
+
+    :param env: a FetchBlockConstruction env with the Dictstate layout, with its time limit
+    :param actor_for: episode index -> a function from an observation to an action
+    :param episodes: how many episodes (>= 1)
+    :param seed: the first reset seed
+    :return: ``(observations, success)``: each observation key's states stacked ``(S, ...)``
+        as float32, in the order visited, and the share of the episodes solved at their end
+    :raises ValueError: for ``episodes < 1``
+    """
+    _check_episodes(episodes)
     states: Dict[str, List[np.ndarray]] = {}
     solved = 0
     for k in range(episodes):
-        script = PickAndPlaceScript(noise=float(spreads[k]), seed=seed + k, table_height=table, funnel=funnel)
+        act = actor_for(k)
         obs, _ = env.reset(seed=seed + k)
         done, info = False, {}  # type: Tuple[bool, Dict[str, Any]]
         while not done:
             for key, value in obs.items():
                 states.setdefault(key, []).append(np.asarray(value, dtype=np.float32))
-            obs, _, terminated, truncated, info = env.step(script(obs))
+            obs, _, terminated, truncated, info = env.step(act(obs))
             done = terminated or truncated
         solved += bool(info.get("is_success", False))
     return {key: np.stack(values) for key, values in states.items()}, solved / episodes
+
+
+def collect_script_states(
+    env: gym.Env, episodes: int, noise: float = NOISE, seed: int = 0, funnel: bool = True
+) -> Tuple[Dict[str, np.ndarray], float]:
+    """:func:`collect_states` with the script acting, with motion noise of a spread drawn
+    uniformly in ``[0, noise]`` for each episode (the script's seed ``seed + k``).
+
+    :param noise: the largest spread of the motion noise (>= 0)
+    :param funnel: drive with the script's teaching version (``PickAndPlaceScript(funnel=True)``)
+    :raises ValueError: for ``episodes < 1`` or a negative ``noise``
+    """
+    _check_episodes(episodes)
+    if not noise >= 0:
+        raise ValueError(f"noise must be >= 0 (the largest spread of the script's motion noise), got {noise!r}")
+    table = float(getattr(env.unwrapped, "height_offset", PickAndPlaceScript().table_height))
+    spreads = np.random.default_rng(seed).uniform(0.0, noise, episodes)
+
+    def script(k: int) -> Callable[[Dict[str, np.ndarray]], np.ndarray]:
+        return PickAndPlaceScript(noise=float(spreads[k]), seed=seed + k, table_height=table, funnel=funnel)
+
+    return collect_states(env, script, episodes, seed)
+
+
+def collect_policy_states(
+    env: gym.Env, model: Any, episodes: int, seed: int = 0, deterministic: bool = False
+) -> Tuple[Dict[str, np.ndarray], float]:
+    """:func:`collect_states` with ``model``'s policy acting (its samples by default: the states
+    a learner reaches, to be labelled by the script, DAgger's aggregation step)."""
+    model.set_random_seed(seed)
+
+    def policy(k: int) -> Callable[[Dict[str, np.ndarray]], np.ndarray]:
+        return lambda obs: model.predict(obs, deterministic=deterministic)[0]
+
+    return collect_states(env, policy, episodes, seed)
 
 
 def script_labels(
@@ -155,4 +193,4 @@ def clone_script(
     return records
 
 
-__all__ = ["NOISE", "clone_script", "collect_script_states", "script_labels"]
+__all__ = ["NOISE", "clone_script", "collect_policy_states", "collect_script_states", "collect_states", "script_labels"]

@@ -15,7 +15,7 @@ from sb3_blocks.imitate import main
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.teacher import SCRIPT_CLIP, gaussian_kl, script_actions
 from sb3_blocks.train import main as train
-from sb3_blocks.training.imitation import clone_script, collect_script_states, script_labels
+from sb3_blocks.training.imitation import clone_script, collect_policy_states, collect_script_states, script_labels
 from tests.envs.helpers import env_id
 from tests.models.helpers import TINY, _her_model
 from tests.training.helpers import write_conf
@@ -43,6 +43,18 @@ def test_the_states_are_the_noisy_scripts_episodes_in_order():
         collect_script_states(env, episodes=0)
     with pytest.raises(ValueError, match="noise must be >= 0"):
         collect_script_states(env, episodes=1, noise=-0.1)
+
+
+def test_the_policys_states_are_its_own_seeded_samples():
+    env = gym.make(E2)
+    model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY)
+    states, solved = collect_policy_states(env, model, episodes=2, seed=3)
+    assert len(states["observation"]) == 200 and solved == 0.0
+    np.testing.assert_allclose(states["observation"][100], env.reset(seed=4)[0]["observation"], rtol=1e-6)
+    again, _ = collect_policy_states(env, model, episodes=2, seed=3)
+    assert np.array_equal(again["observation"], states["observation"]), "the samples are not seeded"
+    greedy, _ = collect_policy_states(env, model, episodes=1, seed=3, deterministic=True)
+    assert not np.array_equal(greedy["observation"][:100], states["observation"][:100])
 
 
 def test_the_labels_are_the_noiseless_funnel_scripts_actions():
@@ -91,10 +103,13 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
         "dict(net_arch=[16], features_extractor_kwargs=dict(embed_dim=16, n_rounds=1, heads=4, ignore_velocities=True))"
     )
     args = ["--env", E2, "--episodes", "2", "--updates", "30", "--eval-every", "20", "--eval-episodes", "1"]
-    assert main([*args, "--policy-kwargs", kwargs, "--output", str(output)]) == 0
+    dagger = ["--dagger-rounds", "1", "--dagger-episodes", "1", "--dagger-updates", "10"]
+    assert main([*args, *dagger, "--policy-kwargs", kwargs, "--output", str(output)]) == 0
     record = json.loads((tmp_path / "clone.json").read_text())
-    assert record["states"] == 200 and [step for step, _ in record["evaluations"]] == [20, 30]
-    assert record["kl"][-1][0] == 30
+    # 2 scripted episodes, then one of the actor's own: 3 x 100 states, fitted for 30 + 10 updates
+    assert record["states"] == 300 and [step for step, _ in record["evaluations"]] == [20, 30, 40]
+    assert record["kl"][-1][0] == 40
+    assert [(r["round"], r["states"], r["at_update"]) for r in record["dagger_rounds"]] == [(1, 300, 30)]
     loaded = GraphSAC.load(output, device="cpu")
     assert loaded.actor.features_extractor.graph.ignore_velocities
     # a run with the same policy_kwargs starts from it (its actor's weights) and trains on
@@ -114,6 +129,8 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
     assert "--teacher must be one of script, script:funnel, got 'robot'" in capsys.readouterr().err
     assert main([*args, "--policy-kwargs", "[16]", "--output", str(tmp_path / "other.zip")]) == 2
     assert "--policy-kwargs must be a dict, got '[16]'" in capsys.readouterr().err
+    assert main([*args, "--dagger-rounds", "-1", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "--dagger-rounds must be >= 0, got -1" in capsys.readouterr().err
     assert main([*args, "--eval-env-kwargs", "crowded", "--output", str(tmp_path / "other.zip")]) == 2
     assert "env kwarg override 'crowded' must look like key:value" in capsys.readouterr().err
     assert not (tmp_path / "other.zip").exists()
