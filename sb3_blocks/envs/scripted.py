@@ -16,7 +16,10 @@ gripper at ``observation[10 + 15 i :][:6]``, the goals in ``desired_goal``, and,
 are, never let go of.  It is not a policy to learn from blindly: its grasps fail now and then
 (a block knocked, a corner caught), as a learner's would, and its moves are straight lines.
 ``funnel=True`` gives a version to learn from: it moves down a funnel instead (its motion
-changes continuously with the state, up to the grasp and the release) and builds as well.
+changes continuously with the state, up to the grasp and the release); it builds 3-block
+towers about as often (0.960 against 0.967 of 300 fresh starts) and 4-block ones less often
+(0.84 against 0.94 of 50: its slanted descent can catch a finished tower with the open
+fingers; BENCHMARKS.md, forty-ninth session).
 
 Usage::
 
