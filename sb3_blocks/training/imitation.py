@@ -111,7 +111,9 @@ def collect_policy_states(
     env: gym.Env, model: Any, episodes: int, seed: int = 0, deterministic: bool = False
 ) -> Tuple[Dict[str, np.ndarray], float]:
     """:func:`collect_states` with ``model``'s policy acting (its samples by default: the states
-    a learner reaches, to be labelled by the script, DAgger's aggregation step)."""
+    a learner reaches, to be labelled by the script, DAgger's aggregation step).  The model is
+    reseeded with ``seed`` first (``model.set_random_seed``: torch's global generator too), so
+    that the samples repeat."""
     model.set_random_seed(seed)
 
     def policy(k: int) -> Callable[[Dict[str, np.ndarray]], np.ndarray]:
