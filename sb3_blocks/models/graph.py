@@ -187,9 +187,9 @@ class BlockGraph(nn.Module):
     :param normalize: standardise the node features with running statistics (off: Table 2's
         "Input normalization: None")
     :param ignore_velocities: zero the velocity channels (:data:`VELOCITY_CHANNELS`) of every
-        node, so that the network sees positions only.  For imitation: the velocities carry
-        the previous action, which a student imitating a smooth teacher learns to copy instead
-        of reading the positions (and which stops it where it stands still); off by default
+        node, so that the network sees positions only (the velocities carry the previous
+        action, which an imitating student can learn to copy; the script's clone did worse
+        without them, BENCHMARKS.md, forty-ninth session); off by default
 
     Shapes:
         - **input:** a dict of float tensors ``observation (B, 10 + 15 M)``,
