@@ -13,7 +13,9 @@ critics are untrained: ``python -m sb3_blocks.train -i OUTPUT ...`` with the sam
 near the script while the critics learn).  With ``--dagger-rounds R`` the fit is followed
 by R DAgger rounds: ``--dagger-episodes`` episodes of the actor's own samples (reset seeds
 after the script's), labelled by the script, join the states, and the actor is fitted on all
-of them for ``--dagger-updates`` more updates.  Example (3-block towers, ~15 minutes on one core)::
+of them for ``--dagger-updates`` more updates.  ``--final-learning-rate`` decays Adam's rate
+linearly over all the updates; ``--ema`` keeps an exponential moving average of the actor's
+weights, which the evaluations read and the model saves.  Example (3-block towers, ~15 minutes on one core)::
 
     E3=FetchBlockConstruction_3Blocks_IncrementalReward_DictstateObs_42Rendersize_TrueStackonly_SingletowerCase-v1
     python -m sb3_blocks.imitate --env $E3 --env-kwargs max_blocks:3 --episodes 3000 \\
@@ -53,6 +55,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=256, help="states per update (default 256)")
     p.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's learning rate (default 1e-3)")
     p.add_argument(
+        "--final-learning-rate",
+        type=float,
+        default=None,
+        help="decay Adam's learning rate linearly to this over all the updates, DAgger's included (default: constant)",
+    )
+    p.add_argument(
+        "--ema",
+        type=float,
+        default=None,
+        metavar="DECAY",
+        help="keep an exponential moving average of the actor's weights with this decay in [0, 1) (e.g. 0.999); "
+        "the evaluations and the saved model use it (default: none)",
+    )
+    p.add_argument(
         "--policy-kwargs", default=POLICY_KWARGS, help=f"the GraphSAC policy_kwargs (default {POLICY_KWARGS})"
     )
     p.add_argument(
@@ -88,6 +104,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     import numpy as np
     import torch
     from stable_baselines3.common.buffers import DictReplayBuffer
+    from stable_baselines3.common.utils import LinearSchedule
 
     import sb3_blocks  # noqa: F401  (registers the envs)
     from sb3_blocks.envs.registration import check_env_id
@@ -96,7 +113,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     from sb3_blocks.models.teacher import SCRIPT_TEACHERS
     from sb3_blocks.training.averaging import save_model, success_scorer, zip_path
     from sb3_blocks.training.config import ConfigError, evaluate_string, parse_overrides
-    from sb3_blocks.training.imitation import clone_script, collect_policy_states, collect_script_states, script_labels
+    from sb3_blocks.training.imitation import (
+        actor_average,
+        clone_script,
+        collect_policy_states,
+        collect_script_states,
+        script_labels,
+        use_average,
+    )
 
     def fail(message: str) -> int:
         print(f"sb3_blocks.imitate: error: {message}", file=sys.stderr)
@@ -121,6 +145,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         return fail(f"--dagger-rounds must be >= 0, got {args.dagger_rounds}")
     if args.eval_episodes < 0:
         return fail(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    if args.ema is not None and not 0.0 <= args.ema < 1.0:
+        return fail(f"--ema must be in [0, 1), got {args.ema}")
+    for flag, value in (("--learning-rate", args.learning_rate), ("--final-learning-rate", args.final_learning_rate)):
+        if value is not None and not value > 0.0:
+            return fail(f"{flag} must be > 0, got {value}")
     try:
         check_env_id(args.env)
         env_kwargs = parse_overrides(args.env_kwargs, "env kwarg")
@@ -153,6 +182,13 @@ def main(argv: Optional[List[str]] = None) -> int:
             flush=True,
         )
         labels = script_labels(states, args.teacher)
+        total = args.updates + args.dagger_rounds * args.dagger_updates
+        schedule = (
+            None
+            if args.final_learning_rate is None
+            else LinearSchedule(args.learning_rate, args.final_learning_rate, 1.0)
+        )
+        average = None if args.ema is None else actor_average(model, args.ema)
         records: List[Tuple[int, float]] = []
         evaluations: List[Tuple[int, float]] = []
         rounds: List[Dict[str, Any]] = []
@@ -174,11 +210,18 @@ def main(argv: Optional[List[str]] = None) -> int:
                     args.batch_size,
                     seed=args.seed + done,
                     on_log=functools.partial(report, done),
+                    learning_rate=schedule,
+                    done=done,
+                    total=total,
+                    average=average,
                 )
                 records.extend((done + step, kl) for step, kl in segment)
                 done += steps
                 if score is not None:
+                    trained = None if average is None else use_average(model, average)
                     success = score(model)
+                    if trained is not None:
+                        model.actor.load_state_dict(trained)
                     evaluations.append((done, success))
                     print(
                         f"[sb3_blocks.imitate] update {done}: success {success:.3f} of {args.eval_episodes} "
@@ -204,6 +247,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             fit(args.dagger_updates)
     except (ConfigError, EvaluationError, ValueError) as error:
         return fail(str(error))
+    if average is not None:
+        use_average(model, average)
     save_model(model, output)
     record.write_text(
         json.dumps(

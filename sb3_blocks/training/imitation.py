@@ -17,10 +17,14 @@ actor's Gaussian, which sets the actor's spread too):
         \operatorname{clip}(a_{\text{script}}(s_b), -c, c), \sigma) \,\|\,
         \mathcal N(\mu(s_b), \sigma(s_b))\big)
 
-on batches of ``batch_size`` states drawn uniformly, with the actor's own optimizer.  The
-critics and the entropy coefficient are left as they are: a run started from the result
-(``python -m sb3_blocks.train -i``) trains them, and the actor can be held near the script by
-``teacher: script:funnel`` meanwhile.
+on batches of ``batch_size`` states drawn uniformly, with the actor's own optimizer, its
+learning rate optionally following an SB3 schedule over the whole fit (e.g. a linear decay:
+at a constant rate, 50-episode checks of the same fit swung by up to 0.5 between checks), and
+optionally with an exponential moving average of the actor's weights kept beside it
+(:func:`actor_average`, torch's ``AveragedModel``; :func:`use_average` copies it into the
+actor, which is what ``imitate --ema`` saves).  The critics and the entropy coefficient are
+left as they are: a run started from the result (``python -m sb3_blocks.train -i``) trains
+them, and the actor can be held near the script by ``teacher: script:funnel`` meanwhile.
 
 :func:`collect_script_states` gathers the states, :func:`script_labels` labels them,
 :func:`clone_script` fits an actor; ``python -m sb3_blocks.imitate`` does the three for a new
@@ -37,7 +41,10 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.utils import update_learning_rate
 from torch import Tensor
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.models.teacher import FUNNEL_SCRIPT_TEACHER, ScriptTeacherTerm, gaussian_kl
@@ -151,10 +158,16 @@ def clone_script(
     seed: int = 0,
     log_every: int = 500,
     on_log: Optional[Callable[[int, float], None]] = None,
+    learning_rate: Optional[Schedule] = None,
+    done: int = 0,
+    total: Optional[int] = None,
+    average: Optional[AveragedModel] = None,
 ) -> List[Tuple[int, float]]:
     """Fit ``model``'s actor to the labels (the module's loss), ``updates`` Adam steps with its
     own optimizer; the actor is in training mode meanwhile (its node normaliser, if any,
-    gathers statistics) and in evaluation mode after.
+    gathers statistics) and in evaluation mode after.  A fit in several calls (e.g. with
+    evaluations between them) passes ``done`` and ``total`` so that a schedule runs over the
+    whole fit.
 
     :param model: a squashed-Gaussian SB3 model (SAC, TQC, GraphSAC) on the states' spaces
     :param observations: stacked states (:func:`collect_script_states`)
@@ -164,12 +177,23 @@ def clone_script(
     :param seed: seed of the draws
     :param log_every: every this many steps the step's KL is recorded (and ``on_log`` called)
     :param on_log: called with ``(step, kl)`` at each record
-    :return: the records ``[(step, kl), ...]``
-    :raises ValueError: for ``updates`` or ``batch_size`` < 1, or labels of another length
+    :param learning_rate: an SB3 schedule of Adam's learning rate (a function of the progress
+        remaining, 1 at the fit's first update, ``1 / total`` at its last); ``None`` leaves the
+        optimizer's rate as it is
+    :param done: updates of the fit before this call (the schedule's progress)
+    :param total: updates of the whole fit (default ``done + updates``)
+    :param average: an average of the actor's weights (:func:`actor_average`), updated after
+        every step
+    :return: the records ``[(step, kl), ...]`` (``step`` counted from this call's start)
+    :raises ValueError: for ``updates`` or ``batch_size`` < 1, labels of another length, or
+        ``done + updates`` past ``total``
     """
     for name, value in (("updates", updates), ("batch_size", batch_size), ("log_every", log_every)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    total = done + updates if total is None else total
+    if done < 0 or done + updates > total:
+        raise ValueError(f"updates {done} to {done + updates} are outside the fit's {total}")
     mean_t, log_std_t = labels
     size = len(next(iter(observations.values())))
     if mean_t.shape[0] != size:
@@ -181,12 +205,16 @@ def clone_script(
     records: List[Tuple[int, float]] = []
     actor.set_training_mode(True)
     for step in range(1, updates + 1):
+        if learning_rate is not None:
+            update_learning_rate(actor.optimizer, learning_rate(1.0 - (done + step - 1) / total))
         index = torch.as_tensor(rng.integers(0, size, batch_size), device=device)
         mean, log_std, _ = actor.get_action_dist_params({key: value[index] for key, value in states.items()})
         loss = gaussian_kl(mean_t[index], log_std_t[index], mean, log_std).mean()
         actor.optimizer.zero_grad()
         loss.backward()
         actor.optimizer.step()
+        if average is not None:
+            average.update_parameters(actor)
         if step % log_every == 0 or step == updates:
             records.append((step, float(loss.item())))
             if on_log is not None:
@@ -195,4 +223,41 @@ def clone_script(
     return records
 
 
-__all__ = ["NOISE", "clone_script", "collect_policy_states", "collect_script_states", "collect_states", "script_labels"]
+def actor_average(model: Any, decay: float) -> AveragedModel:
+    r"""An exponential moving average of ``model``'s actor, weights and buffers (the node
+    normaliser's statistics too): after each update :math:`\bar\theta \leftarrow d\,
+    \bar\theta + (1 - d)\,\theta`, :math:`\bar\theta` being the weights after the
+    first update (torch's ``AveragedModel`` copies the first weights it is given).
+
+    :param model: an SB3 model with an ``actor``
+    :param decay: :math:`d`, in ``[0, 1)``
+    :return: the average (pass it to :func:`clone_script`, copy it back by :func:`use_average`)
+    :raises ValueError: for a decay outside ``[0, 1)``
+    """
+    if not 0.0 <= decay < 1.0:
+        raise ValueError(f"the average's decay must be in [0, 1), got {decay!r}")
+    return AveragedModel(model.actor, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+
+
+def use_average(model: Any, average: AveragedModel) -> Dict[str, Tensor]:
+    """Copy the averaged weights into ``model``'s actor.
+
+    :param model: the model whose actor ``average`` averages
+    :param average: from :func:`actor_average`
+    :return: the actor's weights before the copy (``model.actor.load_state_dict`` restores them)
+    """
+    previous = {key: value.clone() for key, value in model.actor.state_dict().items()}
+    model.actor.load_state_dict(average.module.state_dict())
+    return previous
+
+
+__all__ = [
+    "NOISE",
+    "actor_average",
+    "use_average",
+    "clone_script",
+    "collect_policy_states",
+    "collect_script_states",
+    "collect_states",
+    "script_labels",
+]

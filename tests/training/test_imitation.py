@@ -9,13 +9,22 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.imitate import main
 from sb3_blocks.models import GraphSAC, GraphSACPolicy
 from sb3_blocks.models.teacher import SCRIPT_CLIP, gaussian_kl, script_actions
 from sb3_blocks.train import main as train
-from sb3_blocks.training.imitation import clone_script, collect_policy_states, collect_script_states, script_labels
+from sb3_blocks.training.config import evaluate_string as evaluate
+from sb3_blocks.training.imitation import (
+    actor_average,
+    clone_script,
+    collect_policy_states,
+    collect_script_states,
+    script_labels,
+    use_average,
+)
 from tests.envs.helpers import env_id
 from tests.models.helpers import TINY, _her_model
 from tests.training.helpers import write_conf
@@ -95,6 +104,75 @@ def test_cloning_pulls_the_actor_to_the_labels_and_checks_its_arguments():
         clone_script(model, states, labels, updates=0)
     with pytest.raises(ValueError, match="299 labels for 300 states"):
         clone_script(model, states, (labels[0][1:], labels[1][1:]), updates=1)
+
+
+def test_a_fit_in_parts_follows_one_schedule_and_keeps_the_average_of_every_step():
+    env = gym.make(E2)
+    states, _ = collect_script_states(env, episodes=1, seed=0)
+    labels = script_labels(states)
+    model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY, learning_rate=3e-3)
+    average = actor_average(model, 0.5)
+    expected = {name: value.detach().clone() for name, value in model.actor.named_parameters()}
+    rates = []
+
+    def step(*_: object) -> None:  # after each update: the actor's weights into the hand-kept average
+        rates.append(model.actor.optimizer.param_groups[0]["lr"])
+        for name, value in model.actor.named_parameters():  # the first update's weights start it
+            expected[name] = value.detach().clone() if len(rates) == 1 else 0.5 * expected[name] + 0.5 * value.detach()
+
+    schedule = LinearSchedule(1e-3, 1e-4, 1.0)
+    for done in (0, 3):
+        clone_script(
+            model,
+            states,
+            labels,
+            3,
+            32,
+            log_every=1,
+            on_log=step,
+            learning_rate=schedule,
+            done=done,
+            total=6,
+            average=average,
+        )
+    # the rate falls linearly over the 6 updates of the two calls: 1e-3 at the first, 1e-3 - 5/6 * 9e-4 at the last
+    assert rates == pytest.approx([1e-3 - k / 6 * 9e-4 for k in range(6)])
+    averaged = dict(average.module.named_parameters())
+    for name, value in expected.items():
+        torch.testing.assert_close(averaged[name], value, msg=lambda m, name=name: f"{name}: {m}")
+    last = {key: value.clone() for key, value in model.actor.state_dict().items()}
+    assert not torch.equal(averaged["mu.weight"], last["mu.weight"]), "the average is not the last weights"
+    previous = use_average(model, average)
+    torch.testing.assert_close(model.actor.mu.weight, averaged["mu.weight"])
+    assert all(torch.equal(previous[key], last[key]) for key in last), "use_average returns the weights it replaced"
+    with pytest.raises(ValueError, match="updates 3 to 6 are outside the fit's 5"):
+        clone_script(model, states, labels, 3, done=3, total=5)
+    with pytest.raises(ValueError, match=r"the average's decay must be in \[0, 1\), got 1.0"):
+        actor_average(model, 1.0)
+
+
+def test_the_cli_saves_the_averaged_actor_with_the_decayed_rate(tmp_path, capsys):
+    kwargs = "dict(net_arch=[16], features_extractor_kwargs=dict(embed_dim=16, n_rounds=1, heads=4))"
+    args = ["--env", E2, "--episodes", "1", "--updates", "40", "--eval-every", "20", "--eval-episodes", "0"]
+    args += ["--policy-kwargs", kwargs, "--learning-rate", "3e-3"]
+    assert main([*args, "--output", str(tmp_path / "plain.zip")]) == 0
+    assert main([*args, "--ema", "0.9", "--output", str(tmp_path / "ema.zip")]) == 0
+    decayed = ["--final-learning-rate", "3e-4", "--output", str(tmp_path / "decayed.zip")]
+    assert main([*args, *decayed]) == 0
+    fresh = GraphSAC(GraphSACPolicy, gym.make(E2), policy_kwargs=evaluate(kwargs), seed=0, buffer_size=1)
+    plain, ema, slow = (GraphSAC.load(tmp_path / f"{n}.zip", device="cpu") for n in ("plain", "ema", "decayed"))
+    start = fresh.actor.mu.weight
+    # the same fit (the average does not change the updates), but ema.zip holds the average: nearer the start
+    moved = (plain.actor.mu.weight - start).norm()
+    assert (ema.actor.mu.weight - start).norm() < 0.9 * moved, "ema.zip holds the averaged weights"
+    assert not torch.equal(ema.actor.mu.weight, plain.actor.mu.weight)
+    assert slow.actor.optimizer.param_groups[0]["lr"] == pytest.approx(3e-3 - 39 / 40 * 2.7e-3)
+    assert json.loads((tmp_path / "ema.json").read_text())["args"]["ema"] == 0.9
+    assert main([*args, "--ema", "1", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "--ema must be in [0, 1), got 1.0" in capsys.readouterr().err
+    assert main([*args, "--final-learning-rate", "0", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "--final-learning-rate must be > 0, got 0.0" in capsys.readouterr().err
+    assert not (tmp_path / "other.zip").exists()
 
 
 def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(tmp_path, capsys):
