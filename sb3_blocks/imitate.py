@@ -13,7 +13,10 @@ critics are untrained: ``python -m sb3_blocks.train -i OUTPUT ...`` with the sam
 near the script while the critics learn).  With ``--dagger-rounds R`` the fit is followed
 by R DAgger rounds: ``--dagger-episodes`` episodes of the actor's own samples (reset seeds
 after the script's), labelled by the script, join the states, and the actor is fitted on all
-of them for ``--dagger-updates`` more updates.  ``--final-learning-rate`` decays Adam's rate
+of them for ``--dagger-updates`` more updates.  ``--replay-buffer PATH`` also writes the scripted
+transitions as a HER replay buffer for ``train -i OUTPUT --replay-buffer PATH`` (SAC on
+top of the clone, its critics fitted on the script's episodes; with ``bc_coef`` they count
+as demonstrations).  ``--final-learning-rate`` decays Adam's rate
 linearly over all the updates; ``--ema`` keeps an exponential moving average of the actor's
 weights, which the evaluations read and the model saves.  Example (3-block towers, ~15 minutes on one core)::
 
@@ -29,12 +32,17 @@ import functools
 import json
 import sys
 import time
+from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
 #: The default network: README's 3-block model's (64 wide, residual rounds, input
 #: normalisation).  The same blind to the velocities (``ignore_velocities=True``) cloned worse
 #: (BENCHMARKS.md, forty-ninth session).
 POLICY_KWARGS = "dict(net_arch=[64, 64, 64], features_extractor_kwargs=dict(normalize_input=True, residual=True))"
+
+
+#: The default room in ``--replay-buffer``'s buffer for the SAC run's own transitions.
+RUN_ROOM = 300_000
 
 
 def parser() -> argparse.ArgumentParser:
@@ -93,6 +101,19 @@ def parser() -> argparse.ArgumentParser:
         help="the evaluation env's arguments, key:value (default: --env-kwargs), e.g. to evaluate on standard "
         "starts a clone of rollouts from p_start_crowded:0.5",
     )
+    p.add_argument(
+        "--replay-buffer",
+        default=None,
+        metavar="PATH",
+        help="also write the scripted episodes' transitions (executed actions, marked info['scripted']) as a HER "
+        "replay buffer pickle for `python -m sb3_blocks.train -i OUTPUT --replay-buffer PATH` (must not exist)",
+    )
+    p.add_argument(
+        "--buffer-size",
+        type=int,
+        default=None,
+        help="that buffer's capacity (default: the scripted transitions plus 300000 for the run's own)",
+    )
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--output", required=True, help="the model zip to write (must not exist)")
     return p
@@ -114,6 +135,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from sb3_blocks.training.averaging import save_model, success_scorer, zip_path
     from sb3_blocks.training.config import ConfigError, evaluate_string, parse_overrides
     from sb3_blocks.training.imitation import (
+        DemonstrationBuffer,
         actor_average,
         clone_script,
         collect_policy_states,
@@ -128,7 +150,8 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     output = zip_path(args.output)
     record = output.with_suffix(".json")
-    for path in (output, record):
+    buffer_path = None if args.replay_buffer is None else Path(args.replay_buffer)
+    for path in (output, record, *([buffer_path] if buffer_path is not None else [])):
         if path.exists():
             return fail(f"{path} exists; give another --output or remove it")
     if args.teacher not in SCRIPT_TEACHERS:
@@ -157,6 +180,20 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not isinstance(policy_kwargs, dict):
             raise ConfigError(f"--policy-kwargs must be a dict, got {args.policy_kwargs!r}")
         env = gym.make(args.env, **env_kwargs)
+        demos = None
+        if buffer_path is not None:
+            steps = env.spec.max_episode_steps if env.spec is not None else None
+            if not steps:
+                raise ConfigError(f"--replay-buffer needs an env with a time limit; {args.env} has none")
+            needed = args.episodes * steps
+            capacity = needed + RUN_ROOM if args.buffer_size is None else args.buffer_size
+            if capacity < needed:
+                raise ConfigError(
+                    f"--buffer-size {capacity} cannot hold the {args.episodes} scripted episodes ({needed} transitions)"
+                )
+            demos = DemonstrationBuffer(env, capacity)
+        elif args.buffer_size is not None:
+            raise ConfigError("--buffer-size needs --replay-buffer")
         model = GraphSAC(
             GraphSACPolicy,
             env,
@@ -173,7 +210,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         )
         start = time.time()
         states, solved = collect_script_states(
-            env, args.episodes, args.noise, args.seed, funnel=args.teacher == "script:funnel"
+            env,
+            args.episodes,
+            args.noise,
+            args.seed,
+            funnel=args.teacher == "script:funnel",
+            on_step=None if demos is None else demos.add,
         )
         size = len(states["observation"])
         print(
@@ -250,6 +292,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     if average is not None:
         use_average(model, average)
     save_model(model, output)
+    if demos is not None and buffer_path is not None:
+        demos.save(buffer_path)
+        print(f"[sb3_blocks.imitate] {buffer_path}: {demos.buffer.size()} transitions", flush=True)
     record.write_text(
         json.dumps(
             {

@@ -36,17 +36,22 @@ states where the learner goes wrong, which the script's own episodes seldom visi
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import update_learning_rate
+from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.her import HerReplayBuffer
 from torch import Tensor
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from sb3_blocks.envs.scripted import PickAndPlaceScript
+from sb3_blocks.models.demos import DEMO_KEY
 from sb3_blocks.models.teacher import FUNNEL_SCRIPT_TEACHER, ScriptTeacherTerm, gaussian_kl
 
 #: The default for how much motion noise the rollouts get: the spread of each episode's is
@@ -59,11 +64,17 @@ def _check_episodes(episodes: Any) -> None:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
 
 
+#: A step's callback: ``(observation, action, next observation, reward, terminated,
+#: truncated, info)``.
+StepHook = Callable[[Dict[str, np.ndarray], np.ndarray, Dict[str, np.ndarray], float, bool, bool, Dict[str, Any]], None]
+
+
 def collect_states(
     env: gym.Env,
     actor_for: Callable[[int], Callable[[Dict[str, np.ndarray]], np.ndarray]],
     episodes: int,
     seed: int = 0,
+    on_step: Optional[StepHook] = None,
 ) -> Tuple[Dict[str, np.ndarray], float]:
     """The states visited in ``episodes`` episodes of ``env`` (each to its end): episode ``k``
     starts from ``env.reset(seed=seed + k)`` and ``actor_for(k)`` acts in it.
@@ -72,6 +83,8 @@ def collect_states(
     :param actor_for: episode index -> a function from an observation to an action
     :param episodes: how many episodes (>= 1)
     :param seed: the first reset seed
+    :param on_step: called after every step with the transition (e.g.
+        :meth:`DemonstrationBuffer.add`)
     :return: ``(observations, success)``: each observation key's states stacked ``(S, ...)``
         as float32, in the order visited, and the share of the episodes solved at their end
     :raises ValueError: for ``episodes < 1``
@@ -86,20 +99,29 @@ def collect_states(
         while not done:
             for key, value in obs.items():
                 states.setdefault(key, []).append(np.asarray(value, dtype=np.float32))
-            obs, _, terminated, truncated, info = env.step(act(obs))
-            done = terminated or truncated
+            action = act(obs)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            if on_step is not None:
+                on_step(obs, action, next_obs, float(reward), terminated, truncated, info)
+            obs, done = next_obs, terminated or truncated
         solved += bool(info.get("is_success", False))
     return {key: np.stack(values) for key, values in states.items()}, solved / episodes
 
 
 def collect_script_states(
-    env: gym.Env, episodes: int, noise: float = NOISE, seed: int = 0, funnel: bool = True
+    env: gym.Env,
+    episodes: int,
+    noise: float = NOISE,
+    seed: int = 0,
+    funnel: bool = True,
+    on_step: Optional[StepHook] = None,
 ) -> Tuple[Dict[str, np.ndarray], float]:
     """:func:`collect_states` with the script acting, with motion noise of a spread drawn
     uniformly in ``[0, noise]`` for each episode (the script's seed ``seed + k``).
 
     :param noise: the largest spread of the motion noise (>= 0)
     :param funnel: drive with the script's teaching version (``PickAndPlaceScript(funnel=True)``)
+    :param on_step: as in :func:`collect_states`
     :raises ValueError: for ``episodes < 1`` or a negative ``noise``
     """
     _check_episodes(episodes)
@@ -111,7 +133,80 @@ def collect_script_states(
     def script(k: int) -> Callable[[Dict[str, np.ndarray]], np.ndarray]:
         return PickAndPlaceScript(noise=float(spreads[k]), seed=seed + k, table_height=table, funnel=funnel)
 
-    return collect_states(env, script, episodes, seed)
+    return collect_states(env, script, episodes, seed, on_step)
+
+
+class DemonstrationBuffer:
+    """SB3's ``HerReplayBuffer`` filled with the script's transitions as they are collected
+    (pass :meth:`add` as ``on_step``), for a SAC run to start with
+    (``python -m sb3_blocks.train --replay-buffer``, which recomputes the stored rewards
+    under its own env's reward).  Each stored info carries ``info["scripted"] = True``
+    (:data:`sb3_blocks.models.demos.DEMO_KEY`: the steps count as demonstrations for
+    ``bc_coef``) and ``TimeLimit.truncated`` as SB3's vectorised envs set it (a step cut by the
+    time limit is no terminal state for the TD target).  The stored action is the executed,
+    noisy one.
+
+    :param env: the env the transitions come from (its spaces; the buffer relabels with its
+        ``compute_reward`` until a run gives it its own env)
+    :param size: the buffer's capacity in transitions: those collected plus room for the
+        run's own, which overwrite the oldest once it is full
+    :param n_sampled_goal: HER's relabelled goals per real one (SB3's argument)
+    :param goal_selection_strategy: HER's strategy (SB3's argument)
+    """
+
+    def __init__(
+        self, env: gym.Env, size: int, n_sampled_goal: int = 4, goal_selection_strategy: str = "future"
+    ) -> None:
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+            raise ValueError(f"the buffer's size must be a positive integer, got {size!r}")
+        self.key = DEMO_KEY
+        self.buffer = HerReplayBuffer(
+            int(size),
+            env.observation_space,  # type: ignore[arg-type]
+            env.action_space,
+            DummyVecEnv([lambda: env]),
+            device="cpu",
+            n_sampled_goal=n_sampled_goal,
+            goal_selection_strategy=goal_selection_strategy,
+            copy_info_dict=True,
+        )
+
+    def add(
+        self,
+        obs: Dict[str, np.ndarray],
+        action: np.ndarray,
+        next_obs: Dict[str, np.ndarray],
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+        info: Dict[str, Any],
+    ) -> None:
+        """Store one transition (the arguments of :data:`StepHook`).
+
+        :raises ValueError: when the buffer is full (a demonstration would be overwritten)
+        """
+        if self.buffer.full:
+            raise ValueError(
+                f"the demonstration buffer is full ({self.buffer.buffer_size} transitions); give it a larger size"
+            )
+        stored = dict(info, **{self.key: True, "TimeLimit.truncated": bool(truncated and not terminated)})
+        self.buffer.add(
+            {key: np.asarray(value)[None] for key, value in obs.items()},
+            {key: np.asarray(value)[None] for key, value in next_obs.items()},
+            np.asarray(action, dtype=np.float32)[None],
+            np.asarray([reward], dtype=np.float32),
+            np.asarray([terminated or truncated]),
+            [stored],
+        )
+
+    def save(self, path: Any) -> None:
+        """Pickle the buffer (SB3's ``save_to_pkl``) to ``path``, which must not exist.
+
+        :raises FileExistsError: when ``path`` exists
+        """
+        if Path(path).exists():
+            raise FileExistsError(f"{path} exists; give another path or remove it")
+        save_to_pkl(path, self.buffer)
 
 
 def collect_policy_states(
@@ -253,6 +348,8 @@ def use_average(model: Any, average: AveragedModel) -> Dict[str, Tensor]:
 
 __all__ = [
     "NOISE",
+    "DemonstrationBuffer",
+    "StepHook",
     "actor_average",
     "use_average",
     "clone_script",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -18,6 +19,7 @@ from sb3_blocks.models.teacher import SCRIPT_CLIP, gaussian_kl, script_actions
 from sb3_blocks.train import main as train
 from sb3_blocks.training.config import evaluate_string as evaluate
 from sb3_blocks.training.imitation import (
+    DemonstrationBuffer,
     actor_average,
     clone_script,
     collect_policy_states,
@@ -104,6 +106,36 @@ def test_cloning_pulls_the_actor_to_the_labels_and_checks_its_arguments():
         clone_script(model, states, labels, updates=0)
     with pytest.raises(ValueError, match="299 labels for 300 states"):
         clone_script(model, states, (labels[0][1:], labels[1][1:]), updates=1)
+
+
+def test_the_demonstration_buffer_holds_the_scripted_episodes_as_her_episodes():
+    env = gym.make(E2)
+    demos = DemonstrationBuffer(env, 250)
+    actions = []
+    hook = demos.add
+
+    def add(*transition):  # the executed actions, to compare with the stored ones
+        actions.append(np.asarray(transition[1], dtype=np.float32))
+        hook(*transition)
+
+    states, _ = collect_script_states(env, episodes=2, seed=0, noise=0.2, on_step=add)
+    buffer = demos.buffer
+    assert buffer.size() == 200 and buffer.pos == 200
+    np.testing.assert_array_equal(buffer.observations["observation"][:200, 0].astype(np.float32), states["observation"])
+    stored = buffer.observations["observation"][:200, 0]
+    np.testing.assert_array_equal(buffer.next_observations["observation"][:99, 0], stored[1:100])
+    np.testing.assert_array_equal(buffer.actions[:200, 0], np.stack(actions))
+    # two HER episodes of 100 steps, each ending at the time limit (no terminal state for the TD target)
+    assert set(buffer.ep_length[:200, 0]) == {100} and list(buffer.ep_start[[0, 99, 100, 199], 0]) == [0, 0, 100, 100]
+    assert buffer.timeouts[[99, 199], 0].all() and not buffer.timeouts[:99, 0].any()
+    assert buffer.dones[[99, 199], 0].all() and buffer.dones[:200, 0].sum() == 2
+    assert all(info["scripted"] for info in buffer.infos[:200, 0])
+    with pytest.raises(
+        ValueError, match="the demonstration buffer is full \\(250 transitions\\); give it a larger size"
+    ):
+        collect_script_states(env, episodes=1, seed=2, on_step=demos.add)
+    with pytest.raises(ValueError, match="the buffer's size must be a positive integer, got 0"):
+        DemonstrationBuffer(env, 0)
 
 
 def test_a_fit_in_parts_follows_one_schedule_and_keeps_the_average_of_every_step():
@@ -199,6 +231,20 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
     assert yaml.safe_load((run / "config.yml").read_text())["trained_agent"] == str(output)
     started = GraphSAC.load(run / "model.zip", env=gym.make(E2), device="cpu")
     assert started.actor.features_extractor.graph.ignore_velocities
+    # the clone and its scripted transitions as a replay buffer: a SAC run starts with both
+    buffer = tmp_path / "demos.pkl"
+    both = ["--output", str(tmp_path / "both.zip"), "--replay-buffer", str(buffer), "--buffer-size", "400"]
+    assert main([*args, "--policy-kwargs", kwargs, *both]) == 0
+    conf = write_conf(tmp_path, policy="GraphPolicy", policy_kwargs=kwargs, n_timesteps=100, learning_starts=0)
+    logs = ["-f", str(tmp_path / "logs2"), "-conf", str(conf), "--env", E2, "--verbose", "0"]
+    assert train([*logs, "-i", str(tmp_path / "both.zip"), "--replay-buffer", str(buffer), "--save-freq", "100"]) == 0
+    (run,) = (tmp_path / "logs2" / "sac").iterdir()
+    (checkpoint,) = (run / "checkpoints").iterdir()
+    carried = pickle.loads((checkpoint / "replay_buffer.pkl").read_bytes())
+    # the 200 scripted transitions, then the run's own: 99 at the step-100 checkpoint (SB3 calls the
+    # callbacks, which write it, before it stores the step's transition)
+    assert carried.size() == 299 and all(info.get("scripted") for info in carried.infos[:200, 0])
+    assert not any(info.get("scripted") for info in carried.infos[200:299, 0])
     size = output.stat().st_size
     assert main([*args, "--policy-kwargs", kwargs, "--output", str(output)]) == 2
     assert "clone.zip exists; give another --output or remove it" in capsys.readouterr().err
@@ -211,4 +257,9 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
     assert "--dagger-rounds must be >= 0, got -1" in capsys.readouterr().err
     assert main([*args, "--eval-env-kwargs", "crowded", "--output", str(tmp_path / "other.zip")]) == 2
     assert "env kwarg override 'crowded' must look like key:value" in capsys.readouterr().err
+    other = ["--output", str(tmp_path / "other.zip"), "--replay-buffer"]
+    assert main([*args, *other, str(buffer)]) == 2
+    assert "demos.pkl exists; give another --output or remove it" in capsys.readouterr().err
+    assert main([*args, *other, str(tmp_path / "b.pkl"), "--buffer-size", "150"]) == 2
+    assert "--buffer-size 150 cannot hold the 2 scripted episodes (200 transitions)" in capsys.readouterr().err
     assert not (tmp_path / "other.zip").exists()
