@@ -77,6 +77,13 @@ def parser() -> argparse.ArgumentParser:
         "the evaluations and the saved model use it (default: none)",
     )
     p.add_argument(
+        "--velocity-dropout",
+        type=float,
+        default=0.0,
+        help="the share of each batch's states fitted with their velocities set to 0 (at rest), so that the actor "
+        "learns to choose from the positions (default 0)",
+    )
+    p.add_argument(
         "--policy-kwargs", default=POLICY_KWARGS, help=f"the GraphSAC policy_kwargs (default {POLICY_KWARGS})"
     )
     p.add_argument(
@@ -168,6 +175,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         return fail(f"--dagger-rounds must be >= 0, got {args.dagger_rounds}")
     if args.eval_episodes < 0:
         return fail(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    if not 0.0 <= args.velocity_dropout <= 1.0:
+        return fail(f"--velocity-dropout must be in [0, 1], got {args.velocity_dropout}")
     if args.ema is not None and not 0.0 <= args.ema < 1.0:
         return fail(f"--ema must be in [0, 1), got {args.ema}")
     for flag, value in (("--learning-rate", args.learning_rate), ("--final-learning-rate", args.final_learning_rate)):
@@ -256,6 +265,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                     done=done,
                     total=total,
                     average=average,
+                    velocity_dropout=args.velocity_dropout,
                 )
                 records.extend((done + step, kl) for step, kl in segment)
                 done += steps

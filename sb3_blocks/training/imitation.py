@@ -50,6 +50,7 @@ from stable_baselines3.her import HerReplayBuffer
 from torch import Tensor
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from sb3_blocks.envs.layout import BLOCK_OBS_DIM, BLOCK_VELOCITIES, ROBOT_OBS_DIM, ROBOT_VELOCITIES
 from sb3_blocks.envs.scripted import PickAndPlaceScript
 from sb3_blocks.models.demos import DEMO_KEY
 from sb3_blocks.models.teacher import FUNNEL_SCRIPT_TEACHER, ScriptTeacherTerm, gaussian_kl
@@ -244,6 +245,44 @@ def script_labels(
     return torch.cat(means), torch.cat(log_stds)
 
 
+def velocity_mask(observation_dim: int) -> np.ndarray:
+    """Which entries of a Dictstate ``observation`` of size ``observation_dim`` are velocities:
+    the gripper's and the fingers' (:data:`~sb3_blocks.envs.layout.ROBOT_VELOCITIES`) and
+    every block slot's (:data:`~sb3_blocks.envs.layout.BLOCK_VELOCITIES`).
+
+    :raises ValueError: for a size that is not ``10 + 15 M``
+    """
+    slots, rest = divmod(observation_dim - ROBOT_OBS_DIM, BLOCK_OBS_DIM)
+    if rest or slots < 0:
+        raise ValueError(
+            f"an observation of {observation_dim} entries is not {ROBOT_OBS_DIM} + {BLOCK_OBS_DIM} x block slots"
+        )
+    mask = np.zeros(observation_dim, dtype=bool)
+    mask[list(ROBOT_VELOCITIES)] = True
+    for k in range(slots):
+        mask[[ROBOT_OBS_DIM + BLOCK_OBS_DIM * k + i for i in BLOCK_VELOCITIES]] = True
+    return mask
+
+
+def drop_velocities(observation: Tensor, rows: Tensor, mask: Tensor) -> Tensor:
+    r"""``observation`` with the velocities (``mask``, :func:`velocity_mask`) of the ``rows``
+    set to 0: the same positions with the robot and the blocks at rest, a state the env can
+    be in and whose script label is the same (the script reads no velocity).
+
+    Why: along the script's paths the velocity tells the next action (it is the last one), so
+    a clone learns to go on as it goes; at a start at rest it must choose from the positions,
+    and on crowded starts it chose the wrong block first (BENCHMARKS.md, fiftieth session:
+    the wide clone's first action agreed with the script's, cosine of the motion, 0.16 on
+    crowded training starts, 0.84 on the others).
+
+    :param observation: ``(B, D)``
+    :param rows: ``(B,)`` bool, the states to put at rest
+    :param mask: ``(D,)`` bool
+    :return: a new tensor; ``observation`` is left as it is
+    """
+    return observation.masked_fill(rows[:, None] & mask[None, :], 0.0)
+
+
 def clone_script(
     model: Any,
     observations: Dict[str, np.ndarray],
@@ -257,6 +296,7 @@ def clone_script(
     done: int = 0,
     total: Optional[int] = None,
     average: Optional[AveragedModel] = None,
+    velocity_dropout: float = 0.0,
 ) -> List[Tuple[int, float]]:
     """Fit ``model``'s actor to the labels (the module's loss), ``updates`` Adam steps with its
     own optimizer; the actor is in training mode meanwhile (its node normaliser, if any,
@@ -279,10 +319,15 @@ def clone_script(
     :param total: updates of the whole fit (default ``done + updates``)
     :param average: an average of the actor's weights (:func:`actor_average`), updated after
         every step
+    :param velocity_dropout: the share of the batch's states whose velocities (robot and
+        blocks, :func:`velocity_mask`) are set to 0 (:func:`drop_velocities`), drawn anew at
+        every step with a generator of its own (the batches are the same for every share)
     :return: the records ``[(step, kl), ...]`` (``step`` counted from this call's start)
-    :raises ValueError: for ``updates`` or ``batch_size`` < 1, labels of another length, or
-        ``done + updates`` past ``total``
+    :raises ValueError: for ``updates`` or ``batch_size`` < 1, labels of another length,
+        ``done + updates`` past ``total``, or a ``velocity_dropout`` outside ``[0, 1]``
     """
+    if not 0.0 <= velocity_dropout <= 1.0:
+        raise ValueError(f"velocity_dropout must be in [0, 1], got {velocity_dropout!r}")
     for name, value in (("updates", updates), ("batch_size", batch_size), ("log_every", log_every)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -297,13 +342,19 @@ def clone_script(
     states = {key: torch.as_tensor(value, device=device) for key, value in observations.items()}
     mean_t, log_std_t = mean_t.to(device), log_std_t.to(device)
     rng = np.random.default_rng(seed)
+    dropout_rng = np.random.default_rng([seed, 1])
+    moving = torch.as_tensor(velocity_mask(states["observation"].shape[-1]), device=device)
     records: List[Tuple[int, float]] = []
     actor.set_training_mode(True)
     for step in range(1, updates + 1):
         if learning_rate is not None:
             update_learning_rate(actor.optimizer, learning_rate(1.0 - (done + step - 1) / total))
         index = torch.as_tensor(rng.integers(0, size, batch_size), device=device)
-        mean, log_std, _ = actor.get_action_dist_params({key: value[index] for key, value in states.items()})
+        batch = {key: value[index] for key, value in states.items()}
+        if velocity_dropout > 0.0:
+            rows = torch.as_tensor(dropout_rng.random(batch_size) < velocity_dropout, device=device)
+            batch["observation"] = drop_velocities(batch["observation"], rows, moving)
+        mean, log_std, _ = actor.get_action_dist_params(batch)
         loss = gaussian_kl(mean_t[index], log_std_t[index], mean, log_std).mean()
         actor.optimizer.zero_grad()
         loss.backward()
@@ -353,6 +404,8 @@ __all__ = [
     "actor_average",
     "use_average",
     "clone_script",
+    "drop_velocities",
+    "velocity_mask",
     "collect_policy_states",
     "collect_script_states",
     "collect_states",

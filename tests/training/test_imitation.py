@@ -24,8 +24,10 @@ from sb3_blocks.training.imitation import (
     clone_script,
     collect_policy_states,
     collect_script_states,
+    drop_velocities,
     script_labels,
     use_average,
+    velocity_mask,
 )
 from tests.envs.helpers import env_id
 from tests.models.helpers import TINY, _her_model
@@ -138,6 +140,37 @@ def test_the_demonstration_buffer_holds_the_scripted_episodes_as_her_episodes():
         DemonstrationBuffer(env, 0)
 
 
+def test_velocity_dropout_fits_the_same_states_at_rest():
+    mask = velocity_mask(10 + 15 * 2)
+    assert np.flatnonzero(mask).tolist() == [5, 6, 7, 8, 9, *range(19, 25), *range(34, 40)]
+    with pytest.raises(ValueError, match="an observation of 41 entries is not 10 \\+ 15 x block slots"):
+        velocity_mask(41)
+    env = gym.make(E2)
+    states, _ = collect_script_states(env, episodes=1, seed=0)
+    labels = script_labels(states)
+    moving = np.abs(states["observation"][:, mask]).max(axis=1) > 0
+    assert moving.mean() > 0.9, "the script's states move"
+    at_rest = dict(states, observation=np.where(mask, 0.0, states["observation"]).astype(np.float32))
+    rows = torch.tensor([True, False])
+    dropped = drop_velocities(torch.as_tensor(states["observation"][:2]), rows, torch.as_tensor(mask))
+    np.testing.assert_array_equal(dropped.numpy(), np.stack([at_rest["observation"][0], states["observation"][1]]))
+
+    def fit(observations, dropout):
+        model = _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY, learning_rate=3e-3)
+        clone_script(model, observations, labels, 20, 32, velocity_dropout=dropout)
+        return model.actor.state_dict()
+
+    # a share of 1 fits every state at rest: the same fit as on the states put at rest by hand
+    dropped_fit, at_rest_fit, plain_fit = fit(states, 1.0), fit(at_rest, 0.0), fit(states, 0.0)
+    for key, value in dropped_fit.items():
+        torch.testing.assert_close(value, at_rest_fit[key], msg=lambda m, key=key: f"{key}: {m}")
+    assert not torch.equal(dropped_fit["mu.weight"], plain_fit["mu.weight"])
+    with pytest.raises(ValueError, match="velocity_dropout must be in \\[0, 1\\], got 1.5"):
+        clone_script(
+            _her_model(cls=GraphSAC, policy=GraphSACPolicy, policy_kwargs=TINY), states, labels, 1, velocity_dropout=1.5
+        )
+
+
 def test_a_fit_in_parts_follows_one_schedule_and_keeps_the_average_of_every_step():
     env = gym.make(E2)
     states, _ = collect_script_states(env, episodes=1, seed=0)
@@ -204,6 +237,8 @@ def test_the_cli_saves_the_averaged_actor_with_the_decayed_rate(tmp_path, capsys
     assert "--ema must be in [0, 1), got 1.0" in capsys.readouterr().err
     assert main([*args, "--final-learning-rate", "0", "--output", str(tmp_path / "other.zip")]) == 2
     assert "--final-learning-rate must be > 0, got 0.0" in capsys.readouterr().err
+    assert main([*args, "--velocity-dropout", "-0.1", "--output", str(tmp_path / "other.zip")]) == 2
+    assert "--velocity-dropout must be in [0, 1], got -0.1" in capsys.readouterr().err
     assert not (tmp_path / "other.zip").exists()
 
 
