@@ -297,4 +297,6 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
     assert "demos.pkl exists; give another --output or remove it" in capsys.readouterr().err
     assert main([*args, *other, str(tmp_path / "b.pkl"), "--buffer-size", "150"]) == 2
     assert "--buffer-size 150 cannot hold the 2 scripted episodes (200 transitions)" in capsys.readouterr().err
+    assert main([*args, "--output", str(tmp_path / "other.zip"), "--buffer-size", "150"]) == 2
+    assert "--buffer-size needs --replay-buffer" in capsys.readouterr().err
     assert not (tmp_path / "other.zip").exists()
