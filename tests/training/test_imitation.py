@@ -39,6 +39,12 @@ E2 = env_id(2, reward_type="Incremental", stack_only=True)
 TINY_BLIND = dict(TINY, features_extractor_kwargs=dict(TINY["features_extractor_kwargs"], ignore_velocities=True))
 
 
+def refused(capsys, argv, message):
+    """``imitate`` with ``argv`` exits 2 with ``message`` on stderr."""
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
 def test_the_states_are_the_noisy_scripts_episodes_in_order():
     env = gym.make(E2)
     states, solved = collect_script_states(env, episodes=2, noise=0.2, seed=7)
@@ -233,12 +239,17 @@ def test_the_cli_saves_the_averaged_actor_with_the_decayed_rate(tmp_path, capsys
     assert not torch.equal(ema.actor.mu.weight, plain.actor.mu.weight)
     assert slow.actor.optimizer.param_groups[0]["lr"] == pytest.approx(3e-3 - 39 / 40 * 2.7e-3)
     assert json.loads((tmp_path / "ema.json").read_text())["args"]["ema"] == 0.9
-    assert main([*args, "--ema", "1", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "--ema must be in [0, 1), got 1.0" in capsys.readouterr().err
-    assert main([*args, "--final-learning-rate", "0", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "--final-learning-rate must be > 0, got 0.0" in capsys.readouterr().err
-    assert main([*args, "--velocity-dropout", "-0.1", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "--velocity-dropout must be in [0, 1], got -0.1" in capsys.readouterr().err
+    refused(capsys, [*args, "--ema", "1", "--output", str(tmp_path / "other.zip")], "--ema must be in [0, 1), got 1.0")
+    refused(
+        capsys,
+        [*args, "--final-learning-rate", "0", "--output", str(tmp_path / "other.zip")],
+        "--final-learning-rate must be > 0, got 0.0",
+    )
+    refused(
+        capsys,
+        [*args, "--velocity-dropout", "-0.1", "--output", str(tmp_path / "other.zip")],
+        "--velocity-dropout must be in [0, 1], got -0.1",
+    )
     assert not (tmp_path / "other.zip").exists()
 
 
@@ -281,22 +292,42 @@ def test_the_cli_writes_a_model_that_train_can_start_from_and_never_overwrites(t
     assert carried.size() == 299 and all(info.get("scripted") for info in carried.infos[:200, 0])
     assert not any(info.get("scripted") for info in carried.infos[200:299, 0])
     size = output.stat().st_size
-    assert main([*args, "--policy-kwargs", kwargs, "--output", str(output)]) == 2
-    assert "clone.zip exists; give another --output or remove it" in capsys.readouterr().err
+    refused(
+        capsys,
+        [*args, "--policy-kwargs", kwargs, "--output", str(output)],
+        "clone.zip exists; give another --output or remove it",
+    )
     assert output.stat().st_size == size
-    assert main([*args, "--teacher", "robot", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "--teacher must be one of script, script:funnel, got 'robot'" in capsys.readouterr().err
-    assert main([*args, "--policy-kwargs", "[16]", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "--policy-kwargs must be a dict, got '[16]'" in capsys.readouterr().err
-    assert main([*args, "--dagger-rounds", "-1", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "--dagger-rounds must be >= 0, got -1" in capsys.readouterr().err
-    assert main([*args, "--eval-env-kwargs", "crowded", "--output", str(tmp_path / "other.zip")]) == 2
-    assert "env kwarg override 'crowded' must look like key:value" in capsys.readouterr().err
+    refused(
+        capsys,
+        [*args, "--teacher", "robot", "--output", str(tmp_path / "other.zip")],
+        "--teacher must be one of script, script:funnel, got 'robot'",
+    )
+    refused(
+        capsys,
+        [*args, "--policy-kwargs", "[16]", "--output", str(tmp_path / "other.zip")],
+        "--policy-kwargs must be a dict, got '[16]'",
+    )
+    refused(
+        capsys,
+        [*args, "--dagger-rounds", "-1", "--output", str(tmp_path / "other.zip")],
+        "--dagger-rounds must be >= 0, got -1",
+    )
+    refused(
+        capsys,
+        [*args, "--eval-env-kwargs", "crowded", "--output", str(tmp_path / "other.zip")],
+        "env kwarg override 'crowded' must look like key:value",
+    )
     other = ["--output", str(tmp_path / "other.zip"), "--replay-buffer"]
-    assert main([*args, *other, str(buffer)]) == 2
-    assert "demos.pkl exists; give another --output or remove it" in capsys.readouterr().err
-    assert main([*args, *other, str(tmp_path / "b.pkl"), "--buffer-size", "150"]) == 2
-    assert "--buffer-size 150 cannot hold the 2 scripted episodes (200 transitions)" in capsys.readouterr().err
-    assert main([*args, "--output", str(tmp_path / "other.zip"), "--buffer-size", "150"]) == 2
-    assert "--buffer-size needs --replay-buffer" in capsys.readouterr().err
+    refused(capsys, [*args, *other, str(buffer)], "demos.pkl exists; give another --output or remove it")
+    refused(
+        capsys,
+        [*args, *other, str(tmp_path / "b.pkl"), "--buffer-size", "150"],
+        "--buffer-size 150 cannot hold the 2 scripted episodes (200 transitions)",
+    )
+    refused(
+        capsys,
+        [*args, "--output", str(tmp_path / "other.zip"), "--buffer-size", "150"],
+        "--buffer-size needs --replay-buffer",
+    )
     assert not (tmp_path / "other.zip").exists()
